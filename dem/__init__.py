@@ -1,0 +1,1 @@
+"""rodshear dem package."""

@@ -1,0 +1,1 @@
+"""rodshear imaging package."""

@@ -1,0 +1,1 @@
+"""rodshear pipeline package."""

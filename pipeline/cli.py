@@ -1,0 +1,74 @@
+"""The ``rodshear`` command line.
+
+Each subcommand lives in its own module ``pipeline/cli_<name>.py`` that provides
+``add_arguments(parser)`` and ``run(args) -> int``; this file only dispatches and turns
+the toolkit's own errors into one-line messages with exit code 2 (no traceback).
+Everything a subcommand does is a call of the public Python API.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from dem.errors import DEMError
+from imaging.errors import ImagingError
+from pipeline.errors import ConfigError
+
+#: subcommand name -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "detect": ("pipeline.cli_detect", "detect rods in a specimen photo -> particles.csv"),
+}
+
+EXIT_USER_ERROR = 2
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="rodshear",
+        description="Photos of a 2D rod specimen -> DEM direct shear test -> comparison.",
+    )
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of unexpected errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module_name, help_text) in COMMANDS.items():
+        module = importlib.import_module(module_name)
+        p = sub.add_parser(name, help=help_text, description=(module.__doc__ or help_text).strip())
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING - 10 * min(args.verbose + 1, 2),
+        format="%(levelname)s: %(message)s",
+    )
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return EXIT_USER_ERROR
+    try:
+        return int(args._run(args) or 0)
+    except (ImagingError, DEMError, ConfigError) as exc:
+        print(f"rodshear {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        print(f"rodshear {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a bug, not bad input: say so in one line unless --debug
+        if args.debug:
+            raise
+        print(
+            f"rodshear {args.command}: internal error: {type(exc).__name__}: {exc} "
+            "(re-run with --debug for the traceback and please report it)",
+            file=sys.stderr,
+        )
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
