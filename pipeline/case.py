@@ -1,0 +1,290 @@
+"""Case configuration: the TOML schema, its documented defaults and ``--set`` overrides.
+
+A case file has the sections ``[photos]``, ``[imaging]``, ``[apparatus]``,
+``[material]``, ``[test]``, ``[settle]`` and ``[run]``.  Every key except the photo list
+has a default, given in :data:`SCHEMA` with its unit in the name (``_m``, ``_Pa``,
+``_deg``, ...).  Unknown keys are errors that name the nearest valid key; values of the
+wrong type or out of range are errors that say what is allowed.
+
+>>> cfg = load_config(None, overrides=["material.phi_mu_deg=8"])
+>>> cfg["material"]["phi_mu_deg"]
+8.0
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+from pipeline.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Field:
+    """One configuration key: default value, kind, admissible range and meaning."""
+
+    default: Any
+    kind: str  # "float", "int", "bool", "str", "floats", "float_or_floats", "table_list"
+    doc: str
+    optional: bool = False  # None allowed
+    lo: float | None = None  # inclusive lower bound for numbers
+    hi: float | None = None  # inclusive upper bound for numbers
+    lo_open: bool = False  # lower bound excluded
+    choices: tuple[str, ...] | None = None
+
+
+def _f(default, doc, lo=None, hi=None, lo_open=False, optional=False):
+    return Field(default, "float", doc, optional=optional, lo=lo, hi=hi, lo_open=lo_open)
+
+
+SCHEMA: dict[str, dict[str, Field]] = {
+    "photos": {
+        "before": Field(None, "str", "photo the model is built from (path relative to the case folder)", optional=True),
+        "during": Field([], "table_list", "photos during shearing: [[photos.during]] tables with `file` and `x_m`"),
+    },
+    "imaging": {
+        "px_per_cm": _f(None, "image scale [px/cm]; None = measure from apparatus.width_m", lo=1.0, hi=1000.0, optional=True),
+        "diameters_cm": Field([0.5, 0.9], "floats", "nominal rod diameters [cm] (the paper's 0.5 and 0.9 cm)", lo=0.01, hi=100.0),
+        "free_sizes": Field(False, "bool", "detect rods of any size instead of snapping to diameters_cm"),
+        "distortion": Field([0.0, 0.0], "floats", "radial lens coefficients k1, k2 (imaging.lens model; k1 < 0 = barrel)", lo=-1.0, hi=1.0),
+        "roi_px": Field(None, "floats", "specimen region x0, y0, x1, y1 [px]; None = find the box interior", optional=True),
+    },
+    "apparatus": {
+        "width_m": _f(0.20, "inner width of the shear box [m]", lo=0.0, hi=10.0, lo_open=True),
+        "lower_depth_m": _f(0.05, "depth of the lower (moving) half [m]", lo=0.0, hi=10.0, lo_open=True),
+        "upper_height_m": _f(None, "height of the upper half's walls [m]; None = specimen height + plate + margin", lo=0.0, hi=10.0, lo_open=True, optional=True),
+        "gap_m": _f(0.0, "gap between the halves [m]; must stay below the smallest rod diameter", lo=0.0, hi=1.0),
+        "plate_clearance_m": _f(0.001, "clearance between the loading plate and each side wall [m]", lo=0.0, hi=1.0, lo_open=True),
+        "plate_thickness_m": _f(0.01, "thickness of the loading plate [m]", lo=0.0, hi=1.0, lo_open=True),
+        "plate_density_kg_m3": _f(2700.0, "density of the loading plate [kg/m^3] (aluminium)", lo=0.0, hi=1e5),
+        "wall_thickness_m": _f(0.01, "thickness of the box walls in the model [m]", lo=0.0, hi=1.0, lo_open=True),
+    },
+    "material": {
+        "preset": Field("yamamoto_matsuoka", "str", "contact constants preset (dem.materials)", choices=("yamamoto_matsuoka",)),
+        "phi_mu_deg": Field(16.0, "float_or_floats", "interparticle friction angle [deg]; a list runs each (e.g. [16, 8])", lo=0.0, hi=89.0),
+        "phi_uw_deg": _f(16.0, "rod-box friction angle [deg] (aluminium lining; the paper does not print its value)", lo=0.0, hi=89.0),
+        "phi_plate_deg": _f(16.0, "rod-plate friction angle [deg]", lo=0.0, hi=89.0),
+        "density_kg_m3": _f(2700.0, "rod density [kg/m^3] (aluminium)", lo=0.0, hi=1e5, lo_open=True),
+        "use_measured_radius": Field(False, "bool", "model rods with their measured radius instead of the nominal class radius"),
+    },
+    "test": {
+        "surcharge_Pa": _f(49.0e3, "surcharge on the loading plate [Pa] (0.5 kgf/cm^2)", lo=0.0, hi=1e8),
+        "rate_m_per_s": _f(0.01, "shear rate of the lower half [m/s]", lo=0.0, hi=10.0, lo_open=True),
+        "x_max_m": _f(0.01, "final shear displacement [m]", lo=0.0, hi=1.0, lo_open=True),
+        "snapshots_m": Field([0.002, 0.004, 0.006], "floats", "shear displacements at which snapshots are written [m]", lo=0.0, hi=1.0),
+        "record_every_m": _f(5.0e-5, "recording interval of shear displacement [m] (0.005 cm)", lo=0.0, hi=1.0, lo_open=True),
+        "ramp_m": _f(2.0e-4, "shear displacement over which the rate is ramped up smoothly [m]", lo=0.0, hi=1.0),
+        "dt_s": _f(None, "time step [s]; None = the engine's safe step", lo=0.0, hi=1.0, lo_open=True, optional=True),
+    },
+    "settle": {
+        "unbalanced_ratio": _f(1.0e-4, "equilibrium: mean unbalanced force / mean contact force", lo=0.0, hi=1.0, lo_open=True),
+        "max_time_s": _f(2.0, "simulated time allowed for settling [s]", lo=0.0, hi=1e4, lo_open=True),
+        "surcharge_ramp_s": _f(0.02, "time over which the surcharge is ramped on [s]", lo=0.0, hi=1e3),
+    },
+    "run": {
+        "seed": Field(0, "int", "seed of every random choice", lo=0, hi=2**63 - 1),
+        "threads": Field(1, "int", "numba threads", lo=1, hi=1024),
+    },
+}
+
+
+def defaults() -> dict[str, dict[str, Any]]:
+    """The default configuration (a fresh nested dict)."""
+    return {s: {k: copy.deepcopy(f.default) for k, f in keys.items()} for s, keys in SCHEMA.items()}
+
+
+def _nearest(name: str, options: Iterable[str]) -> str:
+    options = list(options)
+    match = difflib.get_close_matches(name, options, n=1, cutoff=0.5)
+    return f"; did you mean '{match[0]}'?" if match else f"; valid: {', '.join(sorted(options))}"
+
+
+def _all_keys() -> list[str]:
+    return [f"{s}.{k}" for s, keys in SCHEMA.items() for k in keys]
+
+
+def _check_number(where: str, value: Any, field: Field, integer: bool) -> float | int:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{where} must be a number, got {value!r}")
+    if integer and not float(value).is_integer():
+        raise ConfigError(f"{where} must be a whole number, got {value!r}")
+    value = int(value) if integer else float(value)
+    if not math.isfinite(value):
+        raise ConfigError(f"{where} must be finite, got {value!r}")
+    if field.lo is not None and (value < field.lo or (field.lo_open and value == field.lo)):
+        rel = ">" if field.lo_open else ">="
+        raise ConfigError(f"{where} = {value!r} is out of range: it must be {rel} {field.lo:g} ({field.doc})")
+    if field.hi is not None and value > field.hi:
+        raise ConfigError(f"{where} = {value!r} is out of range: it must be <= {field.hi:g} ({field.doc})")
+    return value
+
+
+def _coerce(where: str, value: Any, field: Field) -> Any:
+    if value is None:
+        if field.optional:
+            return None
+        raise ConfigError(f"{where} may not be empty ({field.doc})")
+    kind = field.kind
+    if kind == "float":
+        return _check_number(where, value, field, integer=False)
+    if kind == "int":
+        return _check_number(where, value, field, integer=True)
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false, got {value!r}")
+        return value
+    if kind == "str":
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} must be a string, got {value!r}")
+        if field.choices and value not in field.choices:
+            raise ConfigError(f"{where} = {value!r} is not known{_nearest(value, field.choices)}")
+        return value
+    if kind in ("floats", "float_or_floats"):
+        if kind == "float_or_floats" and not isinstance(value, list):
+            return _check_number(where, value, field, integer=False)
+        if not isinstance(value, list):
+            raise ConfigError(f"{where} must be a list of numbers, e.g. [0.5, 0.9], got {value!r}")
+        if not value:
+            raise ConfigError(f"{where} may not be an empty list ({field.doc})")
+        return [_check_number(f"{where}[{i}]", v, field, integer=False) for i, v in enumerate(value)]
+    if kind == "table_list":
+        return _coerce_photo_list(where, value)
+    raise AssertionError(kind)  # pragma: no cover - schema error
+
+
+def _coerce_photo_list(where: str, value: Any) -> list[dict[str, Any]]:
+    if not isinstance(value, list):
+        raise ConfigError(f"{where} must be a list of [[photos.during]] tables with `file` and `x_m`")
+    out = []
+    for i, item in enumerate(value):
+        if not isinstance(item, Mapping):
+            raise ConfigError(f"{where}[{i}] must be a table with `file` and `x_m`, got {item!r}")
+        unknown = set(item) - {"file", "x_m"}
+        if unknown:
+            name = sorted(unknown)[0]
+            raise ConfigError(f"unknown key '{name}' in {where}[{i}]{_nearest(name, ['file', 'x_m'])}")
+        if not isinstance(item.get("file"), str):
+            raise ConfigError(f"{where}[{i}] needs `file = \"photo.jpg\"`")
+        x = item.get("x_m")
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x < 0:
+            raise ConfigError(f"{where}[{i}] needs `x_m`, the shear displacement in metres (>= 0), got {x!r}")
+        out.append({"file": item["file"], "x_m": float(x)})
+    return out
+
+
+def _apply(cfg: dict, section: str, key: str, value: Any, origin: str) -> None:
+    if section not in SCHEMA:
+        raise ConfigError(f"unknown section [{section}] in {origin}{_nearest(section, SCHEMA)}")
+    if key not in SCHEMA[section]:
+        full = f"{section}.{key}"
+        raise ConfigError(f"unknown key '{full}' in {origin}{_nearest(full, _all_keys())}")
+    cfg[section][key] = _coerce(f"{section}.{key}", value, SCHEMA[section][key])
+
+
+def parse_override(text: str) -> tuple[str, str, Any]:
+    """Parse ``section.key=value`` (the value in TOML syntax; bare words are strings)."""
+    name, sep, raw = text.partition("=")
+    name = name.strip()
+    if not sep or "." not in name:
+        raise ConfigError(f"--set expects section.key=value (e.g. material.phi_mu_deg=8), got {text!r}")
+    section, _, key = name.partition(".")
+    raw = raw.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw  # a bare word such as a preset name
+    if raw.lower() in ("none", "null", "auto"):
+        value = None
+    return section, key, value
+
+
+def load_config(path: str | Path | None = None, overrides: Iterable[str] | Mapping[str, Any] | None = None) -> dict:
+    """Read a case file (or none) and apply overrides, validating every key.
+
+    Parameters
+    ----------
+    path : str or Path or None
+        TOML case file; None uses the defaults only.
+    overrides : iterable of str or mapping, optional
+        ``"section.key=value"`` strings (as given to ``--set``) or a mapping
+        ``{"section.key": value}``; applied after the file.
+
+    Returns
+    -------
+    dict
+        Nested ``{section: {key: value}}`` with every key of :data:`SCHEMA` present.
+
+    Raises
+    ------
+    pipeline.errors.ConfigError
+        Missing or unreadable file, TOML syntax error, unknown key (with the nearest
+        valid key), wrong type or out-of-range value.
+    """
+    cfg = defaults()
+    if path is not None:
+        path = Path(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise ConfigError(f"case file not found: {path}") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"cannot read case file {path}: {exc}") from None
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{path} is not valid TOML: {exc}") from None
+        for section, table in data.items():
+            if not isinstance(table, Mapping):
+                raise ConfigError(f"'{section}' in {path} must be a [section] table{_nearest(section, SCHEMA)}")
+            for key, value in table.items():
+                _apply(cfg, section, key, value, str(path))
+    if overrides:
+        if isinstance(overrides, Mapping):
+            for name, value in overrides.items():
+                section, _, key = str(name).partition(".")
+                _apply(cfg, section, key, value, "overrides")
+        else:
+            for text in overrides:
+                section, key, value = parse_override(text)
+                _apply(cfg, section, key, value, "--set")
+    _check_consistency(cfg)
+    return cfg
+
+
+def _check_consistency(cfg: dict) -> None:
+    app, img = cfg["apparatus"], cfg["imaging"]
+    d_min_m = min(img["diameters_cm"]) / 100.0
+    if app["gap_m"] >= d_min_m:
+        raise ConfigError(
+            f"apparatus.gap_m = {app['gap_m']:g} m is as wide as the smallest rod ({d_min_m:g} m): rods would fall through; use a smaller gap"
+        )
+    if 2 * app["plate_clearance_m"] >= app["width_m"]:
+        raise ConfigError("apparatus.plate_clearance_m leaves no loading plate inside the box; use a smaller clearance")
+    if cfg["test"]["record_every_m"] > cfg["test"]["x_max_m"]:
+        raise ConfigError("test.record_every_m is larger than test.x_max_m: nothing would be recorded; use a smaller interval")
+
+
+def friction_angles(cfg: Mapping) -> list[float]:
+    """The interparticle friction angle(s) to run, as a list [deg]."""
+    phi = cfg["material"]["phi_mu_deg"]
+    return [float(p) for p in phi] if isinstance(phi, list) else [float(phi)]
+
+
+def describe() -> str:
+    """A text table of every key, its default and its meaning (for ``--help`` and docs)."""
+    lines = []
+    for section, keys in SCHEMA.items():
+        lines.append(f"[{section}]")
+        for key, field in keys.items():
+            lines.append(f"  {key} = {field.default!r}  # {field.doc}")
+    return "\n".join(lines)
+

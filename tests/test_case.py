@@ -1,0 +1,79 @@
+"""The case-file schema: defaults, overrides, and one-line errors for bad keys and values."""
+
+import pytest
+
+from pipeline.case import SCHEMA, defaults, friction_angles, load_config, parse_override
+from pipeline.errors import ConfigError
+
+
+def test_defaults_are_the_papers_test_conditions():
+    cfg = load_config(None)
+    # 0.5 kgf/cm^2 = 0.5 * 9.80665 N / 1e-4 m^2
+    assert cfg["test"]["surcharge_Pa"] == pytest.approx(0.5 * 9.80665e4, rel=1e-3)
+    assert cfg["material"]["phi_mu_deg"] == 16.0
+    assert cfg["imaging"]["diameters_cm"] == [0.5, 0.9]
+    assert cfg["apparatus"]["width_m"] == 0.20
+    assert cfg["test"]["x_max_m"] == 0.01
+
+
+def test_every_key_has_a_default_or_is_optional():
+    for section, keys in SCHEMA.items():
+        for key, field in keys.items():
+            assert field.doc, f"{section}.{key} has no description"
+            if field.default is None:
+                assert field.optional, f"{section}.{key} has no default"
+
+
+def test_file_and_overrides(tmp_path):
+    p = tmp_path / "case.toml"
+    p.write_text(
+        '[imaging]\npx_per_cm = 40\n[material]\nphi_mu_deg = [16, 8]\n'
+        '[[photos.during]]\nfile = "x040.jpg"\nx_m = 0.004\n'
+    )
+    cfg = load_config(p, overrides=["test.rate_m_per_s=0.02", "imaging.px_per_cm=auto"])
+    assert cfg["imaging"]["px_per_cm"] is None
+    assert friction_angles(cfg) == [16.0, 8.0]
+    assert cfg["photos"]["during"] == [{"file": "x040.jpg", "x_m": 0.004}]
+    assert cfg["test"]["rate_m_per_s"] == 0.02
+    # the defaults object is not shared between calls
+    assert defaults()["test"]["rate_m_per_s"] == 0.01
+
+
+@pytest.mark.parametrize(
+    "override, fragment",
+    [
+        ("material.phi_mu=8", "did you mean 'material.phi_mu_deg'"),
+        ("materal.phi_mu_deg=8", "did you mean 'material'"),
+        ("test.rate_m_per_s=-1", "out of range"),
+        ("test.surcharge_Pa=abc", "must be a number"),
+        ("apparatus.gap_m=0.006", "smallest rod"),
+        ("material.preset=yamamoto", "did you mean 'yamamoto_matsuoka'"),
+        ("run.seed=1.5", "whole number"),
+        ("phi_mu_deg=8", "section.key=value"),
+    ],
+)
+def test_bad_overrides_give_one_line_errors(override, fragment):
+    with pytest.raises(ConfigError) as info:
+        load_config(None, overrides=[override])
+    msg = str(info.value)
+    assert fragment in msg
+    assert "\n" not in msg
+
+
+def test_bad_files(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[test\nx_max_m = 1")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(bad)
+    wrong = tmp_path / "wrong.toml"
+    wrong.write_text('[[photos.during]]\nfile = "a.jpg"\n')
+    with pytest.raises(ConfigError, match="x_m"):
+        load_config(wrong)
+
+
+def test_parse_override_types():
+    assert parse_override("test.x_max_m=1e-2") == ("test", "x_max_m", 0.01)
+    assert parse_override("imaging.free_sizes=true") == ("imaging", "free_sizes", True)
+    assert parse_override("material.preset=yamamoto_matsuoka")[2] == "yamamoto_matsuoka"
