@@ -1,0 +1,119 @@
+"""Stage bookkeeping: each stage is a folder whose ``stage.json`` says what made it.
+
+A stage is skipped when its folder holds a completed ``stage.json`` whose key matches the
+key of its inputs now (the content hashes of its input files, its settings and the
+toolkit's version); ``force`` redoes it. A stage that fails or is killed leaves
+``completed: false`` and is redone (or resumed, where the stage itself can) next time.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable
+
+log = logging.getLogger(__name__)
+
+STAGE_FILE = "stage.json"
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("rodshear")
+    except Exception:  # running from a source tree that is not installed
+        return "unknown"
+
+
+def file_digest(path: Path) -> str:
+    """SHA-256 of a file's content (not cached: file times are too coarse to trust)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def stage_key(inputs: Iterable[Path], settings: dict) -> str:
+    """The key of a stage: its input files' contents, its settings and the toolkit's version."""
+    h = hashlib.sha256()
+    for p in sorted(Path(p) for p in inputs):
+        h.update(str(p.name).encode())
+        h.update(file_digest(p).encode())
+    h.update(json.dumps(settings, sort_keys=True, default=str).encode())
+    h.update(_version().encode())
+    return h.hexdigest()
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=str), encoding="utf-8")
+    os.replace(tmp, path)
+
+
+@dataclass
+class StageResult:
+    """What happened to a stage: ``ran`` or ``skipped``, its folder, wall time and value."""
+
+    name: str
+    folder: Path
+    status: str
+    wall_time_s: float = 0.0
+    value: object = None
+    outputs: list = field(default_factory=list)
+
+
+def run_stage(name: str, folder: Path, inputs: Iterable[Path], settings: dict, fn: Callable[[Path], object],
+              force: bool = False, outputs: Iterable[str] = ()) -> StageResult:
+    """Run ``fn(folder)`` unless the folder already holds this stage's result.
+
+    Parameters
+    ----------
+    name : str
+        Stage name (for messages).
+    folder : Path
+        The stage's output folder.
+    inputs : iterable of Path
+        Files the stage reads (their contents enter the key).
+    settings : dict
+        JSON-serialisable settings the result depends on.
+    fn : callable
+        ``fn(folder) -> value``; a JSON-serialisable value is stored and returned again when
+        the stage is skipped.
+    force : bool
+        Redo the stage even if it is up to date.
+    outputs : iterable of str
+        Files (relative to ``folder``) that must exist for the stage to count as done.
+    """
+    folder = Path(folder)
+    inputs = [Path(p) for p in inputs]
+    outputs = list(outputs)
+    key = stage_key(inputs, settings)
+    record = folder / STAGE_FILE
+    if not force and record.is_file():
+        try:
+            old = json.loads(record.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            old = {}
+        if old.get("key") == key and old.get("completed") and all((folder / o).exists() for o in outputs):
+            log.info("%s: up to date, skipped", name)
+            return StageResult(name, folder, "skipped", old.get("wall_time_s", 0.0), old.get("value"), outputs)
+    folder.mkdir(parents=True, exist_ok=True)
+    _write_json(record, {"stage": name, "key": key, "completed": False, "started": time.time()})
+    t0 = time.perf_counter()
+    value = fn(folder)
+    wall = time.perf_counter() - t0
+    try:
+        json.dumps(value, default=float)
+        stored = value
+    except (TypeError, ValueError):
+        stored = None
+    _write_json(record, {"stage": name, "key": key, "completed": True, "wall_time_s": wall, "value": stored,
+                         "inputs": [str(p) for p in inputs], "settings": settings})
+    return StageResult(name, folder, "ran", wall, value, outputs)
