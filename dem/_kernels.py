@@ -1,0 +1,1119 @@
+"""Every compiled kernel of the DEM engine: neighbour lists, contact forces, integration, energy.
+
+Kernels take plain contiguous arrays and scalars; :mod:`dem.engine` validates, allocates
+and documents. Internal particle order is the cell order of the last list rebuild.
+
+Array layouts (internal, N discs, P candidate pairs, W disc-feature candidates)
+-----------------------------------------------------------------------------
+* ``PS (N, 8)``: x, y, vx, vy, omega, r, theta, 1/m   (1/m = 0 for fixed discs)
+* ``FA (N, 9)``: force x, y, torque; their dashpot parts x, y, torque; their tangential-spring
+  parts x, y, torque (accumulators)
+* ``invI (N,)``: 1 / moment of inertia (0 for fixed discs)
+* pair list, CSR by row i, only j > i: ``nstart (N+1)``, ``nj (P)`` int32, ``H (P, 2)``
+  = tangential displacement s (m, along t = perp(n)), reference overlap delta0 (m)
+* wall candidates, CSR by disc: ``ws (N+1)``, ``WI (W, 7)`` int64 = kind (1 edge,
+  2 corner), body, feature, four adjacent-feature slots of the same disc (-1 if none);
+  ``WH (W, 4)`` = s, delta0, force-active in the previous step (0/1), scratch
+* bodies (nb): ``BP (nb, 3)`` pose x, y, angle; ``BV (nb, 3)`` vx, vy, omega;
+  ``BI (nb, 8)`` int64 = motion (0 fixed, 1 prescribed, 2 free), contact type, closed,
+  vertex start, vertex count, dof x, dof y, dof rot; ``BM (nb, 7)`` = 1/m, 1/I, m, applied
+  fx, fy, torque, gravity flag; ``VL (V, 2)`` body-frame vertices, ``VW (V, 2)`` world
+  vertices, ``VR (V, 2)`` world vertices at the last rebuild
+* body force buffers ``BF (T, nb, 9)``: contact force x, y, torque about the body origin,
+  their dashpot parts and their tangential-spring parts, per thread
+* law ``LAW (3, 5)`` = kn, ks, eta_n, eta_s, mu per contact type; ``FLG (4,)`` int64 =
+  friction on elastic normal force, dashpot off while sliding, limit damping, wall arm
+  r - delta/2
+* accumulators ``ACC (T, 8)``: 0 external work, 1 viscous dissipation, 2 per-contact slip
+  dissipation estimate, 3 disc-disc contacts (last step), 4 disc-wall contacts (last step),
+  5 max displacement^2 since rebuild, 6 max speed^2 (last step), 7 energy delivered to the
+  tangential springs + sliders (step-mean velocities)
+"""
+
+from __future__ import annotations
+
+import os
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    # OpenMP is steady on this kind of short fork/join loop; TBB degraded in our measurements.
+    numba.config.THREADING_LAYER = "omp"
+
+NACC = 8
+
+
+# --------------------------------------------------------------------------------------
+# Contact law (one contact, scalars)
+# --------------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def contact_law(delta_el, vn, vt, s_old, kn, ks, eta_n, eta_s, mu, fric_elastic, dash_off, limit, dt):
+    """Normal and tangential force of one touching contact (LAMMPS hooke + linear_history).
+
+    Returns (Fn, Fn_dashpot, Ft, Ft_dashpot, s_new, friction_dissipation); forces act on
+    the first body along n and t.
+    """
+    fne = kn * delta_el
+    fnt = fne - eta_n * vn
+    if limit != 0 and fnt < 0.0:
+        fnt = 0.0
+    fdn = fnt - fne
+    if fric_elastic != 0:
+        fcrit = fne
+    else:
+        fcrit = abs(fnt)
+    fsc = mu * fcrit
+    s = s_old + vt * dt
+    fdt = -eta_s * vt
+    fsp = -ks * s
+    ft = fsp + fdt
+    dfric = 0.0
+    if dash_off != 0:
+        # Cundall's slider: the spring alone decides sliding and then sits at the limit;
+        # the dashpot is off while sliding and clipped so that |Ft| <= mu Fn when stuck
+        if abs(fsp) > fsc:
+            s_new = fsc / ks if s > 0.0 else -fsc / ks
+            dfric = ks * (s_new * vt * dt - 0.5 * (s_new * s_new - s_old * s_old))
+            s = s_new
+            ft = -ks * s
+            fdt = 0.0
+        elif abs(ft) > fsc:
+            ft = fsc if ft > 0.0 else -fsc
+            fdt = ft - fsp
+    elif abs(ft) > fsc:
+        # LAMMPS: scale spring + dashpot to the limit, reset the spring to match
+        fc = fsc if ft > 0.0 else -fsc
+        if ks > 0.0 and s != 0.0:
+            s_new = -(fc - fdt) / ks
+            ft = fc
+        else:
+            s_new = 0.0
+            ft = fc if ks <= 0.0 else 0.0
+            fdt = ft
+        # what the spring + slider received this step minus what the spring stores
+        dfric = ks * (s_new * vt * dt - 0.5 * (s_new * s_new - s_old * s_old))
+        s = s_new
+    return fnt, fdn, ft, fdt, s, dfric
+
+
+# --------------------------------------------------------------------------------------
+# Wall geometry (scalar helpers: passing arrays to inner functions costs reference counts)
+# --------------------------------------------------------------------------------------
+@njit(cache=True)
+def _proj(px, py, ax, ay, bx, by):
+    ex = bx - ax
+    ey = by - ay
+    l2 = ex * ex + ey * ey
+    if l2 <= 0.0:
+        return 0.0
+    return ((px - ax) * ex + (py - ay) * ey) / l2
+
+
+@njit(cache=True)
+def feature_vertices(kind, f, v0, m, closed):
+    """Vertex indices a feature needs: (i0, i1, i2, has_prev, has_next).
+
+    Edge f: i0 = start, i1 = end. Corner f: i0 = previous vertex, i1 = the corner,
+    i2 = next vertex; has_prev/has_next say whether those edges exist (open outlines).
+    """
+    if kind == 1:
+        return v0 + f, v0 + (f + 1) % m, v0 + f, 0, 0
+    hp = 1 if (closed != 0 or f > 0) else 0
+    hn = 1 if (closed != 0 or f < m - 1) else 0
+    i0 = v0 + (f - 1) % m if hp else v0 + f
+    i2 = v0 + (f + 1) % m if hn else v0 + f
+    return i0, v0 + f, i2, hp, hn
+
+
+@njit(cache=True)
+def wall_geometry(kind, px, py, r, x0, y0, x1, y1, x2, y2, hp, hn):
+    """Geometry of a disc (centre px, py, radius r) against one body feature.
+
+    Edge (kind 1) from (x0, y0) to (x1, y1); corner (kind 2) at (x1, y1) between the
+    edges from (x0, y0) and to (x2, y2) (if ``hp`` / ``hn``).
+
+    Returns (touching, delta, nx, ny, cx, cy): the feature owns a contact when the disc
+    projects strictly inside the edge, or beyond both edges adjacent to the corner, and
+    overlaps it; delta is r minus the distance to the closest point (cx, cy); n points
+    from that point to the centre.
+    """
+    if kind == 1:
+        t = _proj(px, py, x0, y0, x1, y1)
+        inside = (t > 0.0) and (t < 1.0)
+        tc = min(max(t, 0.0), 1.0)
+        cx = x0 + tc * (x1 - x0)
+        cy = y0 + tc * (y1 - y0)
+    else:
+        cx = x1
+        cy = y1
+        inside = True
+        if hp != 0 and _proj(px, py, x0, y0, x1, y1) < 1.0:
+            inside = False
+        if hn != 0 and _proj(px, py, x1, y1, x2, y2) > 0.0:
+            inside = False
+    dx = px - cx
+    dy = py - cy
+    d = np.sqrt(dx * dx + dy * dy)
+    delta = r - d
+    if d > 0.0:
+        nx = dx / d
+        ny = dy / d
+    else:
+        nx = 0.0
+        ny = 1.0
+    touching = inside and delta > 0.0 and d > 0.0
+    return touching, delta, nx, ny, cx, cy
+
+
+# --------------------------------------------------------------------------------------
+# Rows: wall contacts of disc i, its pairs (i, j > i), optionally its integration
+# --------------------------------------------------------------------------------------
+@njit(cache=True)
+def _walls(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC):
+    """Disc-wall contact forces of discs lo:hi, added to FA and the body buffers BF[tid].
+
+    A loop of its own: inside the pair loop, the extra stores and branches cost the pair
+    kernel half of its speed.
+    """
+    fric_el = FLG[0]
+    dash_off = FLG[1]
+    limit = FLG[2]
+    arm_c = FLG[3]
+    dfr = 0.0
+    nwall = 0
+    for i in range(lo, hi):
+        q0 = ws[i]
+        q1 = ws[i + 1]
+        if q1 == q0:
+            continue
+        px = PS[i, 0]
+        py = PS[i, 1]
+        vx = PS[i, 2]
+        vy = PS[i, 3]
+        w = PS[i, 4]
+        r = PS[i, 5]
+        fxi = 0.0
+        fyi = 0.0
+        ti = 0.0
+        fdxi = 0.0
+        fdyi = 0.0
+        tdi = 0.0
+        fsxi = 0.0
+        fsyi = 0.0
+        tsi = 0.0
+        # pass 1: which features own a contact now
+        for q in range(q0, q1):
+            b = WI[q, 1]
+            i0, i1, i2, hp, hn = feature_vertices(WI[q, 0], WI[q, 2], BI[b, 3], BI[b, 4], BI[b, 2])
+            touching, delta, nx, ny, cx, cy = wall_geometry(WI[q, 0], px, py, r, VW[i0, 0], VW[i0, 1], VW[i1, 0],
+                                                            VW[i1, 1], VW[i2, 0], VW[i2, 1], hp, hn)
+            WH[q, 3] = 1.0 if touching else 0.0
+        # pass 2: a contact that just passed onto an adjacent feature (edge <-> corner)
+        # keeps its tangential spring and reference overlap: crossing a joint is smooth
+        for q in range(q0, q1):
+            if WH[q, 3] == 1.0 and WH[q, 2] == 0.0:
+                for k in range(3, 7):
+                    a = WI[q, k]
+                    if a >= 0 and WH[a, 2] == 1.0 and WH[a, 3] == 0.0:
+                        WH[q, 0] = WH[a, 0]
+                        WH[q, 1] = max(WH[q, 1], WH[a, 1])
+                        WH[a, 0] = 0.0
+                        WH[a, 1] = 0.0
+                        WH[a, 2] = 0.0
+                        break
+        # pass 3: forces
+        for q in range(q0, q1):
+            b = WI[q, 1]
+            ct = BI[b, 1]
+            i0, i1, i2, hp, hn = feature_vertices(WI[q, 0], WI[q, 2], BI[b, 3], BI[b, 4], BI[b, 2])
+            touching, delta, nx, ny, cx, cy = wall_geometry(WI[q, 0], px, py, r, VW[i0, 0], VW[i0, 1], VW[i1, 0],
+                                                            VW[i1, 1], VW[i2, 0], VW[i2, 1], hp, hn)
+            s = WH[q, 0]
+            d0 = WH[q, 1]
+            if not touching or delta <= d0:
+                if s != 0.0:
+                    dfr += 0.5 * LAW[ct, 1] * s * s
+                    WH[q, 0] = 0.0
+                dpos = delta if delta > 0.0 else 0.0
+                if dpos < d0:
+                    WH[q, 1] = dpos
+                WH[q, 2] = 0.0
+                continue
+            WH[q, 2] = 1.0
+            bx = BP[b, 0]
+            by = BP[b, 1]
+            bw = BV[b, 2]
+            vrx = vx - (BV[b, 0] - bw * (cy - by))
+            vry = vy - (BV[b, 1] + bw * (cx - bx))
+            vn = vrx * nx + vry * ny
+            vt = -vrx * ny + vry * nx - r * w
+            fn, fdn, ft, fdt, s_new, dfric = contact_law(delta - d0, vn, vt, s, LAW[ct, 0], LAW[ct, 1],
+                                                         LAW[ct, 2], LAW[ct, 3], LAW[ct, 4], fric_el, dash_off,
+                                                         limit, dt)
+            WH[q, 0] = s_new
+            arm = r - 0.5 * delta if arm_c != 0 else r
+            fx = fn * nx - ft * ny
+            fy = fn * ny + ft * nx
+            fdx = fdn * nx - fdt * ny
+            fdy = fdn * ny + fdt * nx
+            fxi += fx
+            fyi += fy
+            ti -= arm * ft
+            fdxi += fdx
+            fdyi += fdy
+            tdi -= arm * fdt
+            fsp = ft - fdt
+            fsx = -fsp * ny
+            fsy = fsp * nx
+            fsxi += fsx
+            fsyi += fsy
+            tsi -= arm * fsp
+            rx = cx - bx
+            ry = cy - by
+            BF[tid, b, 0] -= fx
+            BF[tid, b, 1] -= fy
+            BF[tid, b, 2] -= rx * fy - ry * fx
+            BF[tid, b, 3] -= fdx
+            BF[tid, b, 4] -= fdy
+            BF[tid, b, 5] -= rx * fdy - ry * fdx
+            BF[tid, b, 6] -= fsx
+            BF[tid, b, 7] -= fsy
+            BF[tid, b, 8] -= rx * fsy - ry * fsx
+            dfr += dfric
+            nwall += 1
+        FA[i, 0] += fxi
+        FA[i, 1] += fyi
+        FA[i, 2] += ti
+        FA[i, 3] += fdxi
+        FA[i, 4] += fdyi
+        FA[i, 5] += tdi
+        FA[i, 6] += fsxi
+        FA[i, 7] += fsyi
+        FA[i, 8] += tsi
+    ACC[tid, 2] += dfr
+    ACC[tid, 4] += nwall
+
+
+@njit(cache=True)
+def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H, LAW, FLG, ACC):
+    """Pair forces of rows lo:hi; discs i >= fuse_from are integrated right after their row.
+
+    Fusing is exact: row i holds only pairs j > i, so once row i is done all forces on
+    disc i are known -- unless a row of an earlier chunk (another thread) reaches disc
+    i; those "halo" discs (lo <= i < fuse_from) are integrated after the barrier by
+    :func:`_integrate_rows`. Forces on discs j >= hi go to the ghost buffer G[tid].
+    Returns the largest ghost index (-1 if none).
+    """
+    kn = LAW[0, 0]
+    ks = LAW[0, 1]
+    eta_n = LAW[0, 2]
+    eta_s = LAW[0, 3]
+    mu = LAW[0, 4]
+    fric_el = FLG[0]
+    dash_off = FLG[1]
+    limit = FLG[2]
+    gmax = -1
+    ncont = 0
+    dfr = 0.0
+    dvis = 0.0
+    etan = 0.0
+    md2 = ACC[tid, 5]
+    sp2 = ACC[tid, 6]
+    for i in range(lo, hi):
+        px = PS[i, 0]
+        py = PS[i, 1]
+        vx = PS[i, 2]
+        vy = PS[i, 3]
+        w = PS[i, 4]
+        r = PS[i, 5]
+        fxi = 0.0
+        fyi = 0.0
+        ti = 0.0
+        fdxi = 0.0
+        fdyi = 0.0
+        tdi = 0.0
+        fsxi = 0.0
+        fsyi = 0.0
+        tsi = 0.0
+        # ---- pairs
+        for p in range(nstart[i], nstart[i + 1]):
+            j = nj[p]
+            dx = px - PS[j, 0]
+            dy = py - PS[j, 1]
+            rj = PS[j, 5]
+            rs = r + rj
+            rsq = dx * dx + dy * dy
+            if rsq >= rs * rs:
+                if H[p, 0] != 0.0:
+                    dfr += 0.5 * ks * H[p, 0] * H[p, 0]
+                    H[p, 0] = 0.0
+                if H[p, 1] != 0.0:
+                    H[p, 1] = 0.0
+                continue
+            d = np.sqrt(rsq)
+            delta = rs - d
+            d0 = H[p, 1]
+            if delta <= d0:
+                H[p, 1] = delta
+                if H[p, 0] != 0.0:
+                    dfr += 0.5 * ks * H[p, 0] * H[p, 0]
+                    H[p, 0] = 0.0
+                continue
+            if d > 0.0:
+                inv = 1.0 / d
+                nx = dx * inv
+                ny = dy * inv
+            else:
+                nx = 0.0
+                ny = 1.0
+            vrx = vx - PS[j, 2]
+            vry = vy - PS[j, 3]
+            vn = vrx * nx + vry * ny
+            vt = -vrx * ny + vry * nx - (r * w + rj * PS[j, 4])
+            fn, fdn, ft, fdt, s_new, dfric = contact_law(delta - d0, vn, vt, H[p, 0], kn, ks, eta_n, eta_s, mu,
+                                                         fric_el, dash_off, limit, dt)
+            H[p, 0] = s_new
+            dfr += dfric
+            ncont += 1
+            fx = fn * nx - ft * ny
+            fy = fn * ny + ft * nx
+            fdx = fdn * nx - fdt * ny
+            fdy = fdn * ny + fdt * nx
+            armi = r - 0.5 * delta
+            armj = rj - 0.5 * delta
+            fxi += fx
+            fyi += fy
+            ti -= armi * ft
+            fdxi += fdx
+            fdyi += fdy
+            tdi -= armi * fdt
+            fsp = ft - fdt
+            fsx = -fsp * ny
+            fsy = fsp * nx
+            fsxi += fsx
+            fsyi += fsy
+            tsi -= armi * fsp
+            if j < hi:
+                FA[j, 0] -= fx
+                FA[j, 1] -= fy
+                FA[j, 2] -= armj * ft
+                FA[j, 3] -= fdx
+                FA[j, 4] -= fdy
+                FA[j, 5] -= armj * fdt
+                FA[j, 6] -= fsx
+                FA[j, 7] -= fsy
+                FA[j, 8] -= armj * fsp
+            else:
+                G[tid, j, 0] -= fx
+                G[tid, j, 1] -= fy
+                G[tid, j, 2] -= armj * ft
+                G[tid, j, 3] -= fdx
+                G[tid, j, 4] -= fdy
+                G[tid, j, 5] -= armj * fdt
+                G[tid, j, 6] -= fsx
+                G[tid, j, 7] -= fsy
+                G[tid, j, 8] -= armj * fsp
+                if j > gmax:
+                    gmax = j
+        if i >= fuse_from:
+            # ---- symplectic Euler of disc i (velocity, then position)
+            fxi += FA[i, 0]
+            fyi += FA[i, 1]
+            ti += FA[i, 2]
+            fdxi += FA[i, 3]
+            fdyi += FA[i, 4]
+            tdi += FA[i, 5]
+            fsxi += FA[i, 6]
+            fsyi += FA[i, 7]
+            tsi += FA[i, 8]
+            im = PS[i, 7]
+            if im > 0.0:
+                vx1 = vx + dt * (fxi * im + gx)
+                vy1 = vy + dt * (fyi * im + gy)
+                w1 = w + dt * ti * invI[i]
+            else:
+                vx1 = 0.0
+                vy1 = 0.0
+                w1 = 0.0
+            # dashpot power with the step-mean velocity: exactly how symplectic Euler
+            # changes the kinetic energy, so the viscous term has no O(dt) bias
+            dvis -= fdxi * (vx + vx1) + fdyi * (vy + vy1) + tdi * (w + w1)
+            etan -= fsxi * (vx + vx1) + fsyi * (vy + vy1) + tsi * (w + w1)
+            PS[i, 2] = vx1
+            PS[i, 3] = vy1
+            PS[i, 4] = w1
+            x = px + dt * vx1
+            y = py + dt * vy1
+            PS[i, 0] = x
+            PS[i, 1] = y
+            PS[i, 6] += dt * w1
+            FA[i, 0] = 0.0
+            FA[i, 1] = 0.0
+            FA[i, 2] = 0.0
+            FA[i, 3] = 0.0
+            FA[i, 4] = 0.0
+            FA[i, 5] = 0.0
+            FA[i, 6] = 0.0
+            FA[i, 7] = 0.0
+            FA[i, 8] = 0.0
+            ddx = x - XR[i, 0]
+            ddy = y - XR[i, 1]
+            dd = ddx * ddx + ddy * ddy
+            if dd > md2:
+                md2 = dd
+            sp = vx1 * vx1 + vy1 * vy1
+            if not (sp <= sp2):
+                sp2 = sp
+        else:
+            FA[i, 0] += fxi
+            FA[i, 1] += fyi
+            FA[i, 2] += ti
+            FA[i, 3] += fdxi
+            FA[i, 4] += fdyi
+            FA[i, 5] += tdi
+            FA[i, 6] += fsxi
+            FA[i, 7] += fsyi
+            FA[i, 8] += tsi
+    ACC[tid, 1] += 0.5 * dt * dvis
+    ACC[tid, 7] += 0.5 * dt * etan
+    ACC[tid, 2] += dfr
+    ACC[tid, 3] += ncont
+    ACC[tid, 5] = md2
+    ACC[tid, 6] = sp2
+    return gmax
+
+
+@njit(cache=True)
+def _integrate_rows(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC):
+    """Symplectic Euler of discs lo:hi after adding the ghost forces other threads left for them."""
+    T = GR.shape[0]
+    dvis = 0.0
+    etan = 0.0
+    md2 = ACC[tid, 5]
+    sp2 = ACC[tid, 6]
+    for i in range(lo, hi):
+        for u in range(T):
+            if u != tid and GR[u, 0] <= i and i <= GR[u, 1]:
+                for k in range(9):
+                    FA[i, k] += G[u, i, k]
+                    G[u, i, k] = 0.0
+        vx = PS[i, 2]
+        vy = PS[i, 3]
+        w = PS[i, 4]
+        im = PS[i, 7]
+        if im > 0.0:
+            vx1 = vx + dt * (FA[i, 0] * im + gx)
+            vy1 = vy + dt * (FA[i, 1] * im + gy)
+            w1 = w + dt * FA[i, 2] * invI[i]
+        else:
+            vx1 = 0.0
+            vy1 = 0.0
+            w1 = 0.0
+        dvis -= FA[i, 3] * (vx + vx1) + FA[i, 4] * (vy + vy1) + FA[i, 5] * (w + w1)
+        etan -= FA[i, 6] * (vx + vx1) + FA[i, 7] * (vy + vy1) + FA[i, 8] * (w + w1)
+        PS[i, 2] = vx1
+        PS[i, 3] = vy1
+        PS[i, 4] = w1
+        x = PS[i, 0] + dt * vx1
+        y = PS[i, 1] + dt * vy1
+        PS[i, 0] = x
+        PS[i, 1] = y
+        PS[i, 6] += dt * w1
+        for k in range(9):
+            FA[i, k] = 0.0
+        ddx = x - XR[i, 0]
+        ddy = y - XR[i, 1]
+        dd = ddx * ddx + ddy * ddy
+        if dd > md2:
+            md2 = dd
+        sp = vx1 * vx1 + vy1 * vy1
+        if not (sp <= sp2):
+            sp2 = sp
+    ACC[tid, 1] += 0.5 * dt * dvis
+    ACC[tid, 7] += 0.5 * dt * etan
+    ACC[tid, 5] = md2
+    ACC[tid, 6] = sp2
+
+
+@njit(cache=True)
+def update_world_vertices(BP, BI, VL, VW):
+    """World vertices of every body from its pose."""
+    for b in range(BP.shape[0]):
+        c = np.cos(BP[b, 2])
+        s = np.sin(BP[b, 2])
+        v0 = BI[b, 3]
+        for k in range(v0, v0 + BI[b, 4]):
+            VW[k, 0] = BP[b, 0] + c * VL[k, 0] - s * VL[k, 1]
+            VW[k, 1] = BP[b, 1] + s * VL[k, 0] + c * VL[k, 1]
+
+
+@njit(cache=True)
+def _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC):
+    """Move prescribed bodies, integrate free ones; returns the max vertex displacement since rebuild."""
+    nb = BP.shape[0]
+    T = BF.shape[0]
+    moved = False
+    for b in range(nb):
+        fx = 0.0
+        fy = 0.0
+        tq = 0.0
+        fdx = 0.0
+        fdy = 0.0
+        fdt = 0.0
+        fsx = 0.0
+        fsy = 0.0
+        fst = 0.0
+        for t in range(T):
+            fx += BF[t, b, 0]
+            fy += BF[t, b, 1]
+            tq += BF[t, b, 2]
+            fdx += BF[t, b, 3]
+            fdy += BF[t, b, 4]
+            fdt += BF[t, b, 5]
+            fsx += BF[t, b, 6]
+            fsy += BF[t, b, 7]
+            fst += BF[t, b, 8]
+        BFS[b, 0] += dt * fx
+        BFS[b, 1] += dt * fy
+        BFS[b, 2] += dt * tq
+        BFS[b, 3] += dt
+        mode = BI[b, 0]
+        if mode == 1:
+            vx = BV[b, 0]
+            vy = BV[b, 1]
+            w = BV[b, 2]
+            # the actuator supplies minus the contact force the discs exert on the body
+            ACC[0, 0] -= dt * (fx * vx + fy * vy + tq * w)
+            ACC[0, 1] -= dt * (fdx * vx + fdy * vy + fdt * w)
+            ACC[0, 7] -= dt * (fsx * vx + fsy * vy + fst * w)
+            BP[b, 0] += dt * vx
+            BP[b, 1] += dt * vy
+            BP[b, 2] += dt * w
+            moved = True
+        elif mode == 2:
+            im = BM[b, 0]
+            iI = BM[b, 1]
+            g = BM[b, 6]
+            vx0 = BV[b, 0]
+            vy0 = BV[b, 1]
+            w0 = BV[b, 2]
+            vx1 = vx0 + dt * ((fx + BM[b, 3]) * im + g * gx) if BI[b, 5] != 0 else vx0
+            vy1 = vy0 + dt * ((fy + BM[b, 4]) * im + g * gy) if BI[b, 6] != 0 else vy0
+            w1 = w0 + dt * (tq + BM[b, 5]) * iI if BI[b, 7] != 0 else w0
+            mvx = 0.5 * (vx0 + vx1)
+            mvy = 0.5 * (vy0 + vy1)
+            mw = 0.5 * (w0 + w1)
+            ACC[0, 0] += dt * (BM[b, 3] * mvx + BM[b, 4] * mvy + BM[b, 5] * mw)
+            ACC[0, 1] -= dt * (fdx * mvx + fdy * mvy + fdt * mw)
+            ACC[0, 7] -= dt * (fsx * mvx + fsy * mvy + fst * mw)
+            BV[b, 0] = vx1
+            BV[b, 1] = vy1
+            BV[b, 2] = w1
+            BP[b, 0] += dt * vx1
+            BP[b, 1] += dt * vy1
+            BP[b, 2] += dt * w1
+            moved = True
+    bd = 0.0
+    if moved:
+        update_world_vertices(BP, BI, VL, VW)
+        for k in range(VW.shape[0]):
+            dx = VW[k, 0] - VR[k, 0]
+            dy = VW[k, 1] - VR[k, 1]
+            dd = dx * dx + dy * dy
+            if dd > bd:
+                bd = dd
+    return np.sqrt(bd)
+
+
+# --------------------------------------------------------------------------------------
+# Step loops
+# --------------------------------------------------------------------------------------
+@njit(cache=True)
+def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, ws, WI, WH,
+               BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC):
+    """Run up to nsteps fused steps on one thread.
+
+    Returns (steps_done, status): 0 finished, 1 lists need a rebuild, 2 blow-up.
+    """
+    N = PS.shape[0]
+    for step in range(nsteps):
+        BF[:] = 0.0
+        for k in range(3, 7):
+            ACC[0, k] = 0.0
+        _walls(0, N, 0, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
+        _rows(0, N, 0, 0, dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H, LAW, FLG, ACC)
+        bd = _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC)
+        if not (ACC[0, 6] <= vmax2):
+            return step + 1, 2
+        md = np.sqrt(ACC[0, 5])
+        if 2.0 * md >= skin or md + bd >= skin:
+            return step + 1, 1
+    return nsteps, 0
+
+
+@njit(cache=True, parallel=True)
+def run_parallel(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, ws, WI, WH,
+                 BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks, fuse, GR):
+    """Like :func:`run_serial` on T = len(chunks) - 1 threads.
+
+    Thread t owns rows chunks[t]:chunks[t+1] and integrates each of its discs right
+    after its row, except the halo discs chunks[t]:fuse[t] that rows of earlier chunks
+    reach; forces on discs beyond its rows go to its ghost buffer G[t] (range GR[t]).
+    After the barrier each thread adds the ghost forces to its halo discs and integrates
+    them.
+    """
+    T = chunks.shape[0] - 1
+    for step in range(nsteps):
+        BF[:] = 0.0
+        for t in range(T):
+            for k in range(3, 7):
+                ACC[t, k] = 0.0
+        for t in prange(T):
+            _walls(chunks[t], chunks[t + 1], t, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
+            g = _rows(chunks[t], chunks[t + 1], t, fuse[t], dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H, LAW,
+                      FLG, ACC)
+            GR[t, 0] = chunks[t + 1]
+            GR[t, 1] = g
+        for t in prange(T):
+            _integrate_rows(chunks[t], fuse[t], t, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC)
+        bd = _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC)
+        md2 = 0.0
+        sp2 = 0.0
+        for t in range(T):
+            md2 = max(md2, ACC[t, 5])
+            if not (ACC[t, 6] <= sp2):
+                sp2 = ACC[t, 6]
+        if not (sp2 <= vmax2):
+            return step + 1, 2
+        md = np.sqrt(md2)
+        if 2.0 * md >= skin or md + bd >= skin:
+            return step + 1, 1
+    return nsteps, 0
+
+
+@njit(cache=True)
+def halo_ends(chunks, nstart, nj):
+    """First disc of each chunk that no row of an earlier chunk reaches (fuse[t])."""
+    T = chunks.shape[0] - 1
+    fuse = np.empty(T, np.int64)
+    reach = -1
+    for t in range(T):
+        lo = chunks[t]
+        hi = chunks[t + 1]
+        f = lo
+        if reach >= lo:
+            f = min(reach + 1, hi)
+        fuse[t] = f
+        for i in range(lo, hi):
+            for p in range(nstart[i], nstart[i + 1]):
+                if nj[p] > reach:
+                    reach = nj[p]
+    return fuse
+
+
+@njit(cache=True)
+def force_pass(dt, PS, FA, nstart, nj, H, ws, WI, WH, BP, BV, BI, VW, BF, G, LAW, FLG, ACC):
+    """One force evaluation without integration (for tests): fills FA, BF, updates H, WH."""
+    XR = np.zeros((PS.shape[0], 2))
+    _walls(0, PS.shape[0], 0, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
+    _rows(0, PS.shape[0], 0, PS.shape[0], dt, 0.0, 0.0, PS, FA, PS[:, 7].copy(), XR, G, nstart, nj, H, LAW, FLG,
+          ACC)
+
+
+# --------------------------------------------------------------------------------------
+# Neighbour lists
+# --------------------------------------------------------------------------------------
+@njit(cache=True)
+def _find_pair(nstart, nj, a, b):
+    for p in range(nstart[a], nstart[a + 1]):
+        if nj[p] == b:
+            return p
+    return -1
+
+
+@njit(cache=True)
+def _find_wall(ws, WI, a, kind, b, feat):
+    for q in range(ws[a], ws[a + 1]):
+        if WI[q, 0] == kind and WI[q, 1] == b and WI[q, 2] == feat:
+            return q
+    return -1
+
+
+@njit(cache=True)
+def _seg_dist2(px, py, ax, ay, bx, by):
+    t = _proj(px, py, ax, ay, bx, by)
+    t = min(max(t, 0.0), 1.0)
+    dx = px - (ax + t * (bx - ax))
+    dy = py - (ay + t * (by - ay))
+    return dx * dx + dy * dy
+
+
+@njit(cache=True)
+def cell_order(PS, cell):
+    """Counting sort of the discs by cell (row-major); returns (order, cstart, ncx, ncy, x0, y0)."""
+    N = PS.shape[0]
+    x0 = np.inf
+    y0 = np.inf
+    x1 = -np.inf
+    y1 = -np.inf
+    for i in range(N):
+        x0 = min(x0, PS[i, 0])
+        y0 = min(y0, PS[i, 1])
+        x1 = max(x1, PS[i, 0])
+        y1 = max(y1, PS[i, 1])
+    ncx = int((x1 - x0) / cell) + 1
+    ncy = int((y1 - y0) / cell) + 1
+    cid = np.empty(N, np.int64)
+    ncell = ncx * ncy
+    count = np.zeros(ncell + 1, np.int64)
+    for i in range(N):
+        cx = min(int((PS[i, 0] - x0) / cell), ncx - 1)
+        cy = min(int((PS[i, 1] - y0) / cell), ncy - 1)
+        c = cy * ncx + cx
+        cid[i] = c
+        count[c + 1] += 1
+    for c in range(ncell):
+        count[c + 1] += count[c]
+    fill = count[:-1].copy()
+    order = np.empty(N, np.int64)
+    for i in range(N):
+        c = cid[i]
+        order[fill[c]] = i
+        fill[c] += 1
+    return order, count, ncx, ncy, x0, y0
+
+
+@njit(cache=True)
+def build_pairs(PS, order, cstart, ncx, ncy, x0, y0, cell, skin, old_nstart, old_nj, old_H):
+    """Half pair list (j > i) in the new order, with history carried over from the old list.
+
+    ``PS`` is already in the new order; ``order[k]`` is the old index of new disc k.
+    """
+    N = PS.shape[0]
+    nstart = np.zeros(N + 1, np.int64)
+    for sweep in range(2):
+        if sweep == 1:
+            for a in range(N):
+                nstart[a + 1] += nstart[a]
+            P = nstart[N]
+            nj = np.empty(P, np.int32)
+            H = np.zeros((P, 2))
+            fill = nstart[:-1].copy()
+        for a in range(N):
+            xa = PS[a, 0]
+            ya = PS[a, 1]
+            ra = PS[a, 5]
+            cx = min(int((xa - x0) / cell), ncx - 1)
+            cy = min(int((ya - y0) / cell), ncy - 1)
+            for yy in range(max(cy - 1, 0), min(cy + 2, ncy)):
+                for xx in range(max(cx - 1, 0), min(cx + 2, ncx)):
+                    c = yy * ncx + xx
+                    for b in range(cstart[c], cstart[c + 1]):
+                        if b <= a:
+                            continue
+                        dx = xa - PS[b, 0]
+                        dy = ya - PS[b, 1]
+                        cut = ra + PS[b, 5] + skin
+                        if dx * dx + dy * dy < cut * cut:
+                            if sweep == 0:
+                                nstart[a + 1] += 1
+                            else:
+                                p = fill[a]
+                                fill[a] += 1
+                                nj[p] = b
+                                oa = order[a]
+                                ob = order[b]
+                                if oa < ob:
+                                    op = _find_pair(old_nstart, old_nj, oa, ob)
+                                    sign = 1.0
+                                else:
+                                    op = _find_pair(old_nstart, old_nj, ob, oa)
+                                    sign = -1.0
+                                if op >= 0:
+                                    H[p, 0] = sign * old_H[op, 0]
+                                    H[p, 1] = old_H[op, 1]
+    return nstart, nj, H
+
+
+@njit(cache=True)
+def build_walls(PS, order, skin, BI, VW, old_ws, old_WI, old_WH):
+    """Disc-feature candidate list (CSR by disc, new order), history carried over."""
+    N = PS.shape[0]
+    nb = BI.shape[0]
+    bbox = np.empty((nb, 4))
+    for b in range(nb):
+        v0 = BI[b, 3]
+        bbox[b, 0] = np.inf
+        bbox[b, 1] = np.inf
+        bbox[b, 2] = -np.inf
+        bbox[b, 3] = -np.inf
+        for k in range(v0, v0 + BI[b, 4]):
+            bbox[b, 0] = min(bbox[b, 0], VW[k, 0])
+            bbox[b, 1] = min(bbox[b, 1], VW[k, 1])
+            bbox[b, 2] = max(bbox[b, 2], VW[k, 0])
+            bbox[b, 3] = max(bbox[b, 3], VW[k, 1])
+    ws = np.zeros(N + 1, np.int64)
+    WI = np.empty((0, 7), np.int64)
+    WH = np.zeros((0, 4))
+    for sweep in range(2):
+        if sweep == 1:
+            for a in range(N):
+                ws[a + 1] += ws[a]
+            W = ws[N]
+            WI = np.full((W, 7), -1, np.int64)
+            WH = np.zeros((W, 4))
+        for a in range(N):
+            px = PS[a, 0]
+            py = PS[a, 1]
+            cut = PS[a, 5] + skin
+            cut2 = cut * cut
+            q = ws[a]
+            for b in range(nb):
+                if px < bbox[b, 0] - cut or px > bbox[b, 2] + cut or py < bbox[b, 1] - cut or py > bbox[b, 3] + cut:
+                    continue
+                v0 = BI[b, 3]
+                m = BI[b, 4]
+                ne = m if BI[b, 2] != 0 else m - 1
+                for e in range(ne):
+                    ia = v0 + e
+                    ib = v0 + (e + 1) % m
+                    if _seg_dist2(px, py, VW[ia, 0], VW[ia, 1], VW[ib, 0], VW[ib, 1]) < cut2:
+                        if sweep == 0:
+                            ws[a + 1] += 1
+                        else:
+                            WI[q, 0] = 1
+                            WI[q, 1] = b
+                            WI[q, 2] = e
+                            q += 1
+                for k in range(m):
+                    dx = px - VW[v0 + k, 0]
+                    dy = py - VW[v0 + k, 1]
+                    if dx * dx + dy * dy < cut2:
+                        if sweep == 0:
+                            ws[a + 1] += 1
+                        else:
+                            WI[q, 0] = 2
+                            WI[q, 1] = b
+                            WI[q, 2] = k
+                            q += 1
+            if sweep == 1:
+                oa = order[a]
+                for q in range(ws[a], ws[a + 1]):
+                    kind = WI[q, 0]
+                    b = WI[q, 1]
+                    f = WI[q, 2]
+                    m = BI[b, 4]
+                    closed = BI[b, 2] != 0
+                    if kind == 1:
+                        WI[q, 3] = _find_wall(ws, WI, a, 2, b, f)
+                        WI[q, 4] = _find_wall(ws, WI, a, 2, b, (f + 1) % m)
+                        # neighbouring edges too: across a flat joint the contact goes edge -> edge
+                        ne = m if closed else m - 1
+                        if closed or f > 0:
+                            WI[q, 5] = _find_wall(ws, WI, a, 1, b, (f - 1) % ne)
+                        if closed or f < ne - 1:
+                            WI[q, 6] = _find_wall(ws, WI, a, 1, b, (f + 1) % ne)
+                    else:
+                        if closed or f > 0:
+                            WI[q, 3] = _find_wall(ws, WI, a, 1, b, (f - 1) % m)
+                        if closed or f < m - 1:
+                            WI[q, 4] = _find_wall(ws, WI, a, 1, b, f)
+                    if oa >= 0 and oa + 1 < old_ws.shape[0]:
+                        oq = _find_wall(old_ws, old_WI, oa, kind, b, f)
+                        if oq >= 0:
+                            WH[q, 0] = old_WH[oq, 0]
+                            WH[q, 1] = old_WH[oq, 1]
+                            WH[q, 2] = old_WH[oq, 2]
+    return ws, WI, WH
+
+
+# --------------------------------------------------------------------------------------
+# Read-outs: energy, contact list, history export/import
+# --------------------------------------------------------------------------------------
+@njit(cache=True)
+def energy_terms(gx, gy, PS, invI, nstart, nj, H, ws, WI, WH, BP, BV, BI, BM, VW, LAW):
+    """Energy terms of the current state, J/m.
+
+    Returns ndarray (7,): disc translational KE, disc rotational KE, normal spring,
+    tangential spring, disc potential (-m g.x), body KE, body potential.
+    """
+    out = np.zeros(7)
+    N = PS.shape[0]
+    for i in range(N):
+        im = PS[i, 7]
+        if im > 0.0:
+            m = 1.0 / im
+            out[0] += 0.5 * m * (PS[i, 2] ** 2 + PS[i, 3] ** 2)
+            out[1] += 0.5 * PS[i, 4] ** 2 / invI[i]
+            out[4] -= m * (gx * PS[i, 0] + gy * PS[i, 1])
+        for p in range(nstart[i], nstart[i + 1]):
+            j = nj[p]
+            dx = PS[i, 0] - PS[j, 0]
+            dy = PS[i, 1] - PS[j, 1]
+            d = np.sqrt(dx * dx + dy * dy)
+            el = PS[i, 5] + PS[j, 5] - d - H[p, 1]
+            if el > 0.0:
+                out[2] += 0.5 * LAW[0, 0] * el * el
+            out[3] += 0.5 * LAW[0, 1] * H[p, 0] ** 2
+        for q in range(ws[i], ws[i + 1]):
+            b = WI[q, 1]
+            ct = BI[b, 1]
+            i0, i1, i2, hp, hn = feature_vertices(WI[q, 0], WI[q, 2], BI[b, 3], BI[b, 4], BI[b, 2])
+            touching, delta, nx, ny, cx, cy = wall_geometry(WI[q, 0], PS[i, 0], PS[i, 1], PS[i, 5], VW[i0, 0],
+                                                            VW[i0, 1], VW[i1, 0], VW[i1, 1], VW[i2, 0], VW[i2, 1],
+                                                            hp, hn)
+            el = delta - WH[q, 1]
+            if touching and el > 0.0:
+                out[2] += 0.5 * LAW[ct, 0] * el * el
+            out[3] += 0.5 * LAW[ct, 1] * WH[q, 0] ** 2
+    for b in range(BP.shape[0]):
+        if BI[b, 0] == 2:
+            m = BM[b, 2]
+            out[5] += 0.5 * m * (BV[b, 0] ** 2 + BV[b, 1] ** 2) + 0.5 * BV[b, 2] ** 2 / BM[b, 1]
+            out[6] -= BM[b, 6] * m * (gx * BP[b, 0] + gy * BP[b, 1])
+    return out
+
+
+@njit(cache=True)
+def contact_list(PS, nstart, nj, H, ws, WI, WH, BP, BV, BI, VW, LAW, FLG):
+    """Touching contacts of the current state with their forces (history not advanced).
+
+    Returns (II (C, 4) int64: kind, disc, other disc or body, feature;
+    RR (C, 8): contact point x, y, normal x, y, Fn, Ft, overlap delta, delta0).
+    Forces act on the disc (column 1) along n and t = (-n_y, n_x).
+    """
+    N = PS.shape[0]
+    C = 0
+    for sweep in range(2):
+        if sweep == 1:
+            II = np.empty((C, 4), np.int64)
+            RR = np.empty((C, 8))
+            C = 0
+        for i in range(N):
+            px = PS[i, 0]
+            py = PS[i, 1]
+            r = PS[i, 5]
+            for p in range(nstart[i], nstart[i + 1]):
+                j = nj[p]
+                dx = px - PS[j, 0]
+                dy = py - PS[j, 1]
+                d = np.sqrt(dx * dx + dy * dy)
+                delta = r + PS[j, 5] - d
+                if delta <= H[p, 1] or d <= 0.0:
+                    continue
+                if sweep == 1:
+                    nx = dx / d
+                    ny = dy / d
+                    vrx = PS[i, 2] - PS[j, 2]
+                    vry = PS[i, 3] - PS[j, 3]
+                    vn = vrx * nx + vry * ny
+                    vt = -vrx * ny + vry * nx - (r * PS[i, 4] + PS[j, 5] * PS[j, 4])
+                    fn, fdn, ft, fdt, s, dfr = contact_law(delta - H[p, 1], vn, vt, H[p, 0], LAW[0, 0], LAW[0, 1],
+                                                           LAW[0, 2], LAW[0, 3], LAW[0, 4], FLG[0], FLG[1], FLG[2], 0.0)
+                    arm = r - 0.5 * delta
+                    II[C, 0] = 0
+                    II[C, 1] = i
+                    II[C, 2] = j
+                    II[C, 3] = -1
+                    RR[C, 0] = px - arm * nx
+                    RR[C, 1] = py - arm * ny
+                    RR[C, 2] = nx
+                    RR[C, 3] = ny
+                    RR[C, 4] = fn
+                    RR[C, 5] = ft
+                    RR[C, 6] = delta
+                    RR[C, 7] = H[p, 1]
+                C += 1
+            for q in range(ws[i], ws[i + 1]):
+                b = WI[q, 1]
+                i0, i1, i2, hp, hn = feature_vertices(WI[q, 0], WI[q, 2], BI[b, 3], BI[b, 4], BI[b, 2])
+                touching, delta, nx, ny, cx, cy = wall_geometry(WI[q, 0], px, py, r, VW[i0, 0], VW[i0, 1],
+                                                                VW[i1, 0], VW[i1, 1], VW[i2, 0], VW[i2, 1], hp, hn)
+                if not touching or delta <= WH[q, 1]:
+                    continue
+                if sweep == 1:
+                    ct = BI[b, 1]
+                    bw = BV[b, 2]
+                    vrx = PS[i, 2] - (BV[b, 0] - bw * (cy - BP[b, 1]))
+                    vry = PS[i, 3] - (BV[b, 1] + bw * (cx - BP[b, 0]))
+                    vn = vrx * nx + vry * ny
+                    vt = -vrx * ny + vry * nx - r * PS[i, 4]
+                    fn, fdn, ft, fdt, s, dfr = contact_law(delta - WH[q, 1], vn, vt, WH[q, 0], LAW[ct, 0], LAW[ct, 1],
+                                                           LAW[ct, 2], LAW[ct, 3], LAW[ct, 4], FLG[0], FLG[1], FLG[2],
+                                                           0.0)
+                    II[C, 0] = WI[q, 0]
+                    II[C, 1] = i
+                    II[C, 2] = b
+                    II[C, 3] = WI[q, 2]
+                    RR[C, 0] = cx
+                    RR[C, 1] = cy
+                    RR[C, 2] = nx
+                    RR[C, 3] = ny
+                    RR[C, 4] = fn
+                    RR[C, 5] = ft
+                    RR[C, 6] = delta
+                    RR[C, 7] = WH[q, 1]
+                C += 1
+    return II, RR
+
+
+@njit(cache=True)
+def export_history(nstart, nj, H, ws, WI, WH):
+    """Entries carrying history (s != 0 or delta0 > 0): (II (C, 4) kind, disc, other, feature; RR (C, 2) s, delta0)."""
+    N = nstart.shape[0] - 1
+    C = 0
+    for sweep in range(2):
+        if sweep == 1:
+            II = np.empty((C, 4), np.int64)
+            RR = np.empty((C, 2))
+            C = 0
+        for i in range(N):
+            for p in range(nstart[i], nstart[i + 1]):
+                if H[p, 0] != 0.0 or H[p, 1] != 0.0:
+                    if sweep == 1:
+                        II[C, 0] = 0
+                        II[C, 1] = i
+                        II[C, 2] = nj[p]
+                        II[C, 3] = -1
+                        RR[C, 0] = H[p, 0]
+                        RR[C, 1] = H[p, 1]
+                    C += 1
+            for q in range(ws[i], ws[i + 1]):
+                if WH[q, 0] != 0.0 or WH[q, 1] != 0.0:
+                    if sweep == 1:
+                        II[C, 0] = WI[q, 0]
+                        II[C, 1] = i
+                        II[C, 2] = WI[q, 1]
+                        II[C, 3] = WI[q, 2]
+                        RR[C, 0] = WH[q, 0]
+                        RR[C, 1] = WH[q, 1]
+                    C += 1
+    return II, RR
+
+
+@njit(cache=True)
+def import_history(nstart, nj, H, ws, WI, WH, II, RR):
+    """Write stored history entries (internal indices, disc-disc with II[:,1] < II[:,2] or
+    sign already adjusted) into the lists; returns how many were not found."""
+    missing = 0
+    for c in range(II.shape[0]):
+        kind = II[c, 0]
+        a = II[c, 1]
+        if kind == 0:
+            p = _find_pair(nstart, nj, a, II[c, 2])
+            if p < 0:
+                missing += 1
+                continue
+            H[p, 0] = RR[c, 0]
+            H[p, 1] = RR[c, 1]
+        else:
+            q = _find_wall(ws, WI, a, kind, II[c, 2], II[c, 3])
+            if q < 0:
+                missing += 1
+                continue
+            WH[q, 0] = RR[c, 0]
+            WH[q, 1] = RR[c, 1]
+            WH[q, 2] = 1.0 if RR[c, 0] != 0.0 else 0.0
+    return missing

@@ -1,0 +1,162 @@
+"""Speed benchmark of the DEM step: ``python -m dem.bench --n N --steps K --threads T --json``.
+
+Builds a dense bidisperse packing of the paper's rods (diameters 5 and 9 mm, 3:2 by
+weight) in a rigid square box: discs on a jittered grid are grown, frictionless and with
+a soft damped law, until they have about 3.6 contacts each, then the configuration is
+scaled to the real diameters with reference overlaps (delta0) that leave 2% of each
+overlap elastic, so it starts calm. The timed run uses the paper's contact constants
+and gravity. Prints one line (JSON with ``--json``) with ``n, steps, threads,
+contacts_per_particle, particle_steps_per_s`` and ``compile_s`` (first-call compile and
+set-up, not counted in the rate).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+from dem.engine import Simulation
+from dem.model import Body, ContactLaw, ContactParams, Contacts, Discs, State, paper_law
+
+R_SMALL = 0.0025
+R_LARGE = 0.0045
+DENSITY = 2700.0
+
+
+def _number_fraction_small(weight_ratio_small=3.0, weight_ratio_large=2.0):
+    # mass per rod ~ r^2: n_s / n_l = (w_s / r_s^2) / (w_l / r_l^2)
+    ns = weight_ratio_small / R_SMALL**2
+    nl = weight_ratio_large / R_LARGE**2
+    return ns / (ns + nl)
+
+
+def dense_packing(n: int, rng=0, target_cpp: float = 3.6, residual: float = 0.02, max_stages: int = 600):
+    """A jammed bidisperse packing of ``n`` discs in a square box, nearly force-free.
+
+    Discs on a jittered grid grow (frictionless, soft damped law) until they have
+    ``target_cpp`` contacts each on average; the configuration is then scaled to the real
+    radii and every contact gets a reference overlap ``delta0 = (1 - residual) * delta``,
+    so under the real law each keeps a small force (``residual`` of its overlap, in the
+    proportions of the grown packing's equilibrium) and the packing starts calm.
+
+    Parameters
+    ----------
+    n : int
+        Number of discs.
+    rng : numpy Generator or int
+        Randomness (radii classes and jitter).
+    target_cpp : float
+        Contacts per disc at which the growth stops.
+    residual : float
+        Fraction of each overlap left elastic, dimensionless.
+    max_stages : int
+        Growth stages at most.
+
+    Returns
+    -------
+    State
+        Discs (radii 2.5 / 4.5 mm, aluminium) at rest inside a fixed square box, with
+        the contacts' reference overlaps.
+    """
+    rng = np.random.default_rng(rng)
+    small = rng.random(n) < _number_fraction_small()
+    r_final = np.where(small, R_SMALL, R_LARGE)
+    side_n = int(math.ceil(math.sqrt(n)))
+    pitch = 1.0
+    k = np.arange(n)
+    xy = np.stack([(k % side_n + 0.5) * pitch, (k // side_n + 0.5) * pitch], axis=1)
+    xy += rng.uniform(-0.02, 0.02, (n, 2)) * pitch
+    scale0 = 0.95 * pitch / (2 * R_LARGE)  # the largest disc just fits its grid cell
+    r = r_final * scale0
+    L = side_n * pitch
+    box = Body.from_world([[0.0, 0.0], [L, 0.0], [L, L], [0.0, L]], name="box")
+    m_small = DENSITY * math.pi * (R_SMALL * scale0) ** 2
+    kn = 1.0e5
+    eta = 2.0 * 0.7 * math.sqrt(kn * m_small / 2)
+    soft = ContactParams(kn, kn / 10, eta, eta / 10, 0.0)  # mu = 0: no tangential force
+    law = ContactLaw(soft, soft, soft)
+    omega = math.sqrt(kn / (m_small / 2))
+    st = State(Discs.from_radii(xy, r, DENSITY), bodies=[box])
+    sim = Simulation(st, law, gravity=(0.0, 0.0), dt=0.1 / omega, skin=0.3 * R_SMALL * scale0)
+    grow = 1.0
+    for _ in range(max_stages):
+        cpp = sim.contacts_per_particle()
+        if cpp >= target_cpp:
+            break
+        g = 1.01 if cpp < 1.0 else 1.002
+        sim.PS[:, 5] *= g
+        grow *= g
+        sim._rebuild()
+        sim.run(n_steps=100)
+    factor = 1.0 / (scale0 * grow)
+    cf = sim.contact_forces()
+    xy_real = sim.positions() * factor
+    Lr = L * factor
+    box = Body.from_world([[0.0, 0.0], [Lr, 0.0], [Lr, Lr], [0.0, Lr]], name="box")
+    contacts = Contacts(kind=cf.kind, i=cf.i, j=cf.j, feature=cf.feature, shear=np.zeros(cf.n),
+                        delta0=(1.0 - residual) * cf.delta * factor)
+    return State(Discs.from_radii(xy_real, r_final, DENSITY), bodies=[box], contacts=contacts)
+
+
+def bench(n: int, steps: int, threads: int = 1, seed: int = 0, warmup: int = 2000, repeats: int = 5) -> dict:
+    """Time ``steps`` steps of the paper's law on a dense packing of ``n`` discs (best of ``repeats``)."""
+    t0 = time.perf_counter()
+    st = dense_packing(n, rng=seed)
+    t_pack = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sim = Simulation(st, paper_law(), gravity=(0.0, -9.81), threads=threads)
+    sim.run(n_steps=warmup)
+    compile_s = time.perf_counter() - t0
+    best = math.inf
+    best_cpu = math.inf
+    rebuilds0 = sim.n_rebuilds
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        c0 = time.process_time()
+        sim.run(n_steps=steps)
+        best = min(best, time.perf_counter() - t0)
+        best_cpu = min(best_cpu, time.process_time() - c0)
+    return {
+        "n": n,
+        "steps": steps,
+        "threads": threads,
+        "contacts_per_particle": round(sim.contacts_per_particle(), 3),
+        "candidates_per_particle": round(sim.nj.shape[0] / n, 3),
+        "particle_steps_per_s": n * steps / best,
+        # CPU time of this process: on a machine shared with other jobs this is the
+        # undisturbed one-thread rate (for T threads it sums over threads)
+        "particle_steps_per_cpu_s": n * steps / best_cpu,
+        "loadavg_1min": os.getloadavg()[0],
+        "compile_s": round(compile_s, 3),
+        "packing_s": round(t_pack, 3),
+        "rebuilds": sim.n_rebuilds - rebuilds0,
+        "dt": sim.dt,
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m dem.bench", description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=2500, help="number of discs")
+    ap.add_argument("--steps", type=int, default=2000, help="timed steps per repeat")
+    ap.add_argument("--repeats", type=int, default=5, help="repeats; the best is reported")
+    ap.add_argument("--threads", type=int, default=1, help="threads (numba OpenMP layer)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", action="store_true", help="print one JSON line")
+    args = ap.parse_args(argv)
+    res = bench(args.n, args.steps, args.threads, args.seed, repeats=args.repeats)
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(f"N={res['n']} threads={res['threads']}: {res['particle_steps_per_s'] / 1e6:.1f} M particle-steps/s, "
+              f"{res['contacts_per_particle']:.2f} contacts/disc, compile+warm-up {res['compile_s']:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

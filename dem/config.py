@@ -1,0 +1,34 @@
+"""Numeric thresholds of the DEM engine, in one place, each with where it comes from."""
+
+# Time step ---------------------------------------------------------------------------
+#: Default step as a fraction of the single-contact critical step of a damped
+#: oscillator under symplectic Euler, dt_crit = (2/w)(sqrt(1+z^2) - z). A disc in a dense
+#: packing has ~4 contacts acting together (stiffness and damping add up), so the
+#: usable step is a fraction of the one-contact bound; 0.3 reproduces the paper's
+#: converged 0.2 us for its constants (one-contact bound 0.65 us for a 5 mm pair).
+DT_SAFETY = 0.3
+
+# Neighbour lists ---------------------------------------------------------------------
+#: Verlet skin as a fraction of the smallest disc radius: 0.4 r_min keeps candidate
+#: lists short (~1.5x the contacts in a dense packing) and rebuilds every few hundred
+#: steps at quasi-static rates.
+SKIN_FRACTION = 0.4
+
+# Blow-up detection --------------------------------------------------------------------
+#: A disc moving more than this fraction of the smallest radius in one step means the
+#: integration has failed (contacts are resolved over ~10-100 steps when stable).
+BLOWUP_STEP_FRACTION = 0.05
+
+# Energy balance ----------------------------------------------------------------------
+#: Relative energy-balance error above which a run warns (logging.warning). The paper
+#: chose its step by checking energy conservation; 1% is well above the error of a
+#: converged step (~0.1%) and well below that of an unstable one.
+ENERGY_WARN_REL = 0.01
+#: Energy throughput (J/m) below which the relative error is reported as 0: a run that has
+#: moved nothing has no meaningful relative error (a 5 mm rod at 1 mm/s carries 3e-8 J/m).
+ENERGY_MIN_SCALE = 1e-15
+
+# Threads -----------------------------------------------------------------------------
+#: Two-thread runs split the rows in chunks of balanced pair counts; below this many
+#: discs a second thread costs more in synchronisation than it gains.
+MIN_DISCS_PER_THREAD = 200
