@@ -20,6 +20,8 @@ from pipeline.errors import ConfigError
 #: subcommand name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "detect": ("pipeline.cli_detect", "detect rods in a specimen photo -> particles.csv"),
+    "settle": ("pipeline.cli_settle", "settle a particle table in the model box -> settled state"),
+    "shear": ("pipeline.cli_shear", "run the direct shear test on a settled state -> record, snapshots"),
 }
 
 EXIT_USER_ERROR = 2
@@ -45,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = _build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(
-        level=logging.WARNING - 10 * min(args.verbose + 1, 2),
+        level=logging.WARNING - 10 * min(args.verbose, 2),
         format="%(levelname)s: %(message)s",
     )
     if not getattr(args, "_run", None):

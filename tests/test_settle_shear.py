@@ -1,0 +1,273 @@
+"""Settling without spurious repulsion, and the direct shear test (issue 4).
+
+The "known arrangement" is a packing brought to equilibrium by the DEM itself under the
+surcharge; digitisation-like errors are added to it as a photo would carry them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from dem.apparatus import Apparatus
+from dem.engine import Simulation
+from dem.errors import BlowUpError
+from dem.model import paper_law
+from dem.settle import build_specimen, reference_overlaps, settle
+from dem.shear import (
+    ShearTest,
+    _time_at,
+    box_displacement,
+    corrected_ratio,
+    dilatancy_rate,
+    read_timeseries,
+)
+from imaging.packing import bidisperse_packing
+from pipeline.cli import main
+
+WIDTH, HEIGHT = 0.10, 0.05
+#: Speed bound of a settling rod, m/s. A rod released from a 5 % overlap with no reference
+#: overlap would leave at about delta * omega = 1.25e-4 m * 5.8e5 1/s ~ 70 m/s; a rod falling
+#: freely through a pore as tall as a small rod (5 mm) reaches sqrt(2 g d) = 0.31 m/s.
+SPEED_BOUND = 0.5
+
+
+@pytest.fixture(scope="module")
+def app():
+    return Apparatus(width=WIDTH, lower_depth=HEIGHT / 2, upper_height=HEIGHT)
+
+
+@pytest.fixture(scope="module")
+def truth(app):
+    """An equilibrium arrangement of ~130 rods (the 'laboratory' specimen)."""
+    pk = bidisperse_packing(width_m=WIDTH, height_m=HEIGHT, rng=7)
+    res = settle(pk.xy_m, pk.r_m, app, paper_law(16.0), max_time_s=0.5)
+    return res.state.discs.xy.copy(), pk.r_m.copy()
+
+
+def digitised(xy, r, rng):
+    """Photo-like errors: 0.1 % scale error, +-0.5 % r centre noise, ten pairs pushed to 5 % overlap."""
+    rng = np.random.default_rng(rng)
+    out = xy * 1.001 + rng.uniform(-0.005, 0.005, xy.shape) * r[:, None]
+    from scipy.spatial import cKDTree
+
+    pairs = np.array(sorted(cKDTree(out).query_pairs(2 * r.max())))
+    gap = np.hypot(*(out[pairs[:, 0]] - out[pairs[:, 1]]).T) - r[pairs].sum(1)
+    close = pairs[np.abs(gap) < 0.02 * r[pairs].min(1)]
+    for i, j in close[rng.choice(len(close), size=min(10, len(close)), replace=False)]:
+        d = out[j] - out[i]
+        dist = np.hypot(*d)
+        target = r[i] + r[j] - 0.05 * min(r[i], r[j])
+        out[j] = out[i] + d / dist * target
+    return out
+
+
+def test_reference_overlaps_exert_no_force(app, truth):
+    xy, r = truth
+    photo = digitised(xy, r, 1)
+    law = paper_law(16.0)
+    state, _ = build_specimen(photo, r, app, surcharge_Pa=49e3)
+    state = reference_overlaps(state, law)
+    assert state.contacts.n > 0
+    assert (state.contacts.delta0 / r[state.contacts.i]).max() > 0.04  # the 5 % overlaps are there
+    sim = Simulation(state, law, gravity=(0.0, 0.0))
+    sim.run(n_steps=2000)
+    assert np.all(sim.velocities() == 0.0) and np.all(sim.angular_velocities() == 0.0)
+    assert np.array_equal(sim.positions(), state.discs.xy)
+    assert np.all(sim.body_forces() == 0.0)
+    assert np.all(sim.contact_forces().fn == 0.0)
+    # the overlaps are still there, carried as reference overlaps, not relaxed away
+    after = sim.state.contacts
+    assert after.n == state.contacts.n
+    assert np.array_equal(np.sort(after.delta0), np.sort(state.contacts.delta0))
+
+
+def test_settling_a_digitised_photo_does_not_explode(app, truth):
+    xy, r = truth
+    photo = digitised(xy, r, 2)
+    res = settle(photo, r, app, paper_law(16.0), max_time_s=0.5)
+    rep = res.report
+    assert rep["converged"]
+    assert rep["initial_overlaps"]["max_radii"] > 0.04
+    assert rep["max_speed_m_per_s"] < SPEED_BOUND
+    assert rep["movement"]["mean_radii"] < 0.05
+    # every reference overlap left is no deeper than the digitisation made it
+    assert rep["remaining_overlaps"]["max_m"] <= rep["initial_overlaps"]["max_m"] + 1e-12
+    assert 0.78 < rep["packing_fraction"] < 0.9
+    assert 3.0 < rep["coordination_mechanical"] < 4.5
+
+
+def test_rods_outside_the_box_are_brought_inside(app, truth):
+    xy, r = truth
+    photo = xy.copy()
+    k = int(np.argmin(photo[:, 0]))
+    photo[k, 0] = 0.4 * r[k]  # overlaps the left wall by 60 % of its radius
+    state, info = build_specimen(photo, r, app, surcharge_Pa=49e3)
+    assert list(info["moved_inside"]) == [k]
+    assert state.discs.xy[k, 0] == pytest.approx(r[k])
+
+
+def test_resting_plate_line_touches_the_supporting_rods():
+    app = Apparatus(width=0.1, lower_depth=0.02, upper_height=0.05)
+    xy = np.array([[0.02, 0.030], [0.08, 0.028], [0.05, 0.010]])
+    r = np.array([0.0045, 0.0045, 0.0025])
+    a, b = app.resting_plate_line(xy, r)
+    x = xy[:, 0] - 0.05
+    clearance = (a + b * x - xy[:, 1]) / math.sqrt(1 + b * b) - r
+    # the plate rests on the two rods that span its centre, clear of the third
+    assert clearance[0] == pytest.approx(0.0, abs=1e-10)
+    assert clearance[1] == pytest.approx(0.0, abs=1e-10)
+    assert clearance[2] > 0.005
+    assert b == pytest.approx(-0.002 / 0.06, rel=1e-3)
+
+
+def test_corrected_ratio_and_dilatancy_rate():
+    tan = math.tan(math.radians(16.0))
+    a = np.array([0.5, 0.5])
+    got = corrected_ratio(a, np.array([0.1, -0.1]), 16.0)
+    assert got[0] == pytest.approx(0.5 / (1 + 0.5 * tan))
+    assert got[1] == pytest.approx(0.5 / (1 - 0.5 * tan))
+    x = np.linspace(0, 0.01, 201)
+    assert np.allclose(dilatancy_rate(x, 0.2 * x - 3e-4), 0.2)
+    y = np.where(x < 0.005, -0.1 * x, -5e-4 + 0.3 * (x - 0.005))
+    rate = dilatancy_rate(x, y)
+    assert rate[20] == pytest.approx(-0.1) and rate[-20] == pytest.approx(0.3)
+
+
+def test_box_ramp_is_smooth_and_invertible():
+    rate, ramp = 0.01, 2e-4
+    t_r = 2 * ramp / rate
+    assert box_displacement(t_r, rate, ramp) == pytest.approx(ramp)
+    ts = np.linspace(0, 2 * t_r, 2001)
+    v = np.gradient(box_displacement(ts, rate, ramp), ts)
+    assert v[0] == pytest.approx(0.0, abs=rate * 1e-2) and v[-1] == pytest.approx(rate)
+    assert np.all(np.diff(v) > -1e-9)  # never decelerates
+    for x in (1e-5, 1e-4, ramp, 3e-3):
+        assert box_displacement(_time_at(x, rate, ramp), rate, ramp) == pytest.approx(x, rel=1e-9)
+
+
+@pytest.fixture(scope="module")
+def sheared(app, truth, tmp_path_factory):
+    """The same photo arrangement settled and sheared at 16 and 8 degrees."""
+    xy, r = truth
+    out = {}
+    for phi in (16.0, 8.0):
+        law = paper_law(phi)
+        state = settle(xy, r, app, law, max_time_s=0.5).state
+        folder = tmp_path_factory.mktemp(f"shear{phi:g}")
+        test = ShearTest(state, app, law, folder, rate=0.02, x_max=0.004, record_every=5e-5,
+                         snapshots_at=[0.002], phi_uw_deg=16.0, checkpoint_every=20)
+        out[phi] = (test.run(), folder)
+    return out
+
+
+def test_shear_peak_dilatancy_and_energy(sheared):
+    res, _ = sheared[16.0]
+    rec, s = res.record, res.summary
+    x, a, y = rec["x_m"], rec["ratio_apparent"], rec["y_m"]
+    k = int(np.argmax(a))
+    assert 0 < x[k] < x[-1]                        # a peak inside the test
+    assert a[k] > 1.3 * a[x > 2e-4][0]             # it rises to it
+    assert a[-1] < a[k]                            # and falls after it
+    kmin = int(np.argmin(y))
+    assert y[kmin] < 0 and x[kmin] < x[-1]         # contraction first
+    assert y[-1] - y[kmin] > 1e-5                  # then dilation (> 10 um)
+    assert s["max_energy_error"] <= 0.01
+    assert res.summary["quasi_static"]
+    lower = sheared[8.0][0].summary
+    assert lower["peak_ratio_apparent"] < s["peak_ratio_apparent"]
+
+
+def test_snapshots_reproduce_the_record(sheared):
+    res, folder = sheared[16.0]
+    rec = read_timeseries(folder / "timeseries.csv")
+    state = res.state
+    upper = state.body_index("upper_box")
+    for name in ("B", "C", "x020"):
+        with np.load(folder / "snapshots" / f"{name}.npz", allow_pickle=False) as snap:
+            k = int(snap["record_index"])
+            kind, i, j, force = snap["contact_kind"], snap["contact_i"], snap["contact_j"], snap["contact_force"]
+            xy = snap["xy_m"]
+            dd = kind == 0
+            yi, yj = xy[i, 1] - 0.025, xy[j, 1] - 0.025
+            across = dd & (yi * yj < 0)
+            f_up = force[across] * np.where(yi[across] > 0, 1.0, -1.0)[:, None]
+            assert f_up[:, 0].sum() / f_up[:, 1].sum() == pytest.approx(rec["ratio_true_instant"][k], rel=1e-6)
+            on_upper = (kind != 0) & (j == upper)
+            assert -force[on_upper, 0].sum() == pytest.approx(rec["force_upper_instant_N_per_m"][k], rel=1e-6)
+            assert float(snap["x_m"]) == pytest.approx(rec["x_m"][k], rel=1e-9)
+
+
+def test_interrupted_run_resumes_bit_for_bit(app, truth, tmp_path):
+    xy, r = truth
+    law = paper_law(16.0)
+    state = settle(xy, r, app, law, max_time_s=0.5).state
+    kw = dict(rate=0.02, x_max=0.001, record_every=5e-5, snapshots_at=[], checkpoint_every=4)
+    ShearTest(state, app, law, tmp_path / "a", **kw).run()
+
+    def interrupt(x, x_max):
+        if x > 0.0005:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        ShearTest(state, app, law, tmp_path / "b", **kw).run(progress=interrupt)
+    assert (tmp_path / "b" / "checkpoint.npz").exists()
+    assert not (tmp_path / "b" / "timeseries.csv").exists()
+    ShearTest(state, app, law, tmp_path / "b", **kw).run(resume=True)
+    a = (tmp_path / "a" / "timeseries.csv").read_bytes()
+    b = (tmp_path / "b" / "timeseries.csv").read_bytes()
+    assert a == b
+    run = json.loads((tmp_path / "b" / "run.json").read_text())
+    assert run["completed"] is True
+    for key in ("versions", "git_revision", "dt_s", "dt_choice", "config", "wall_time_s"):
+        assert key in run
+
+
+def test_blow_up_stops_and_saves_the_state(app, truth, tmp_path):
+    xy, r = truth
+    law = paper_law(16.0)
+    state = settle(xy, r, app, law, max_time_s=0.5).state
+    state.discs.v[3] = (2.0e3, 0.0)  # a rod shot sideways at 0.13 r_min per step
+    with pytest.raises(BlowUpError, match="state saved"):
+        ShearTest(state, app, law, tmp_path, rate=0.02, x_max=0.001, record_every=5e-5).run()
+    assert (tmp_path / "blowup_state.npz").exists()
+
+
+# ------------------------------------------------------------------ command line
+def _table(path, xy, r, cls=None):
+    cls = np.zeros(len(r), int) if cls is None else cls
+    with open(path, "w") as fh:
+        fh.write("id,x_m,y_m,r_m,size_class,marker_deg\n")
+        for k, ((x, y), rr, c) in enumerate(zip(xy, r, cls)):
+            fh.write(f"{k},{x},{y},{rr},{c},\n")
+
+
+@pytest.mark.parametrize(
+    "setup, args, fragment",
+    [
+        ("empty", [], "empty"),
+        ("huge", [], "cannot fit"),
+        ("ok", ["--set", "material.phi_mu=8"], "did you mean 'material.phi_mu_deg'"),
+        ("ok", ["--set", "test.surcharge_Pa=-5"], "out of range"),
+        ("ok", ["--set", "test.dt_s=1e-6"], "stable"),
+    ],
+)
+def test_settle_bad_input(tmp_path, capsys, setup, args, fragment):
+    csv = tmp_path / "particles.csv"
+    if setup == "empty":
+        csv.write_text("id,x_m,y_m,r_m,size_class,marker_deg\n")
+    elif setup == "huge":
+        rng = np.random.default_rng(0)
+        _table(csv, rng.uniform(0.01, 0.19, (3000, 2)), np.full(3000, 0.0025))
+    else:
+        _table(csv, [[0.05, 0.01], [0.1, 0.01]], [0.0025, 0.0025])
+    out = tmp_path / "settled"
+    code = main(["settle", str(csv), "-o", str(out), "--quiet", *args])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert fragment in err
+    assert len(err.strip().splitlines()) == 1
+    assert not (out / "state.npz").exists()
