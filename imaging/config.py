@@ -1,0 +1,191 @@
+"""Numeric thresholds and tolerances of the imaging stage, in one place.
+
+Every number is in units of the rod radius (``_r``), of pixels (``_px``), or of the
+flattened grey level (0 = gap, 1 = face), and says where it comes from.  One set of
+values serves every scale from ~20 to ~100 px/cm and the real photos; change them here,
+not in the code.
+"""
+
+# --- grey image ---------------------------------------------------------------------
+#: channels tried for the face image; the one with the best Otsu separability wins
+#: (the PeGS2 discs are bright in the red channel only, aluminium faces in all).
+GREY_CANDIDATES = ("lum", "R", "G", "B", "max")
+
+# --- background flattening ---------------------------------------------------------
+#: tile size of the local face/gap level estimate, in largest-rod radii: a tile must
+#: hold several faces and gaps (dense packings: ~80 % faces) yet follow vignetting.
+FLAT_TILE_R = 5.0
+#: percentile taken as the face level within a tile (faces cover ~60-85 % of a tile,
+#: so the 70th percentile lies on faces while ignoring bright specks and highlights).
+FLAT_FACE_PCT = 70.0
+#: percentile taken as the gap level (gaps are >= ~10 % of a tile's area)
+FLAT_GAP_PCT = 3.0
+#: tiles whose face-gap contrast is below this fraction of the median tile contrast
+#: are empty (background, plate, frame) and take their levels from valid neighbours
+FLAT_MIN_CONTRAST_FRAC = 0.35
+#: a photo whose global grey range (99th - 1st percentile) is below this is blank
+BLANK_RANGE = 0.04
+
+# --- segmentation and seeds ------------------------------------------------------------
+#: faces vs gaps on the flattened image (half-way between the two levels)
+FACE_THRESHOLD = 0.5
+#: seeds: distance-transform maxima below this fraction of the smallest expected radius
+#: are gap noise or face slivers, not rods
+SEED_MIN_DT_R = 0.35
+#: absolute lower bound of a seed's distance-transform value [px] (free sizes)
+SEED_MIN_DT_PX = 2.5
+#: a seed suppresses weaker seeds closer than this fraction of its DT value
+SEED_NMS_R = 0.9
+#: closing radius that bridges thin dark lines inside small faces, in small radii
+#: (the renderer's line is 0.14 r wide; contact lines between rims stay open)
+SEED_CLOSE_R = 0.07
+#: dark specks enclosed in faces with an area below this (in small radii^2) are filled;
+#: the void between three touching discs has 0.16 r^2, so true gaps are kept
+SEED_FILL_AREA_R2 = 0.08
+#: holes whose largest inscribed circle is narrower than this (in small radii) would be
+#: filled as painted lines; 0 = off: at 30 px/cm the voids between touching small rods
+#: are as narrow as a large rod's marker, and the fit copes with displaced seeds
+SEED_FILL_THIN_R = 0.0
+#: coarse seed set for large rods (used where r_max > SEED_COARSE_MIN_RATIO r_small):
+#: closing radius and smallest DT value in largest radii; computed on a mask subsampled
+#: so that a large radius spans >= SEED_COARSE_PX_PER_CELL cells
+SEED_COARSE_MIN_RATIO = 1.4
+SEED_COARSE_PX_PER_CELL = 20.0
+SEED_COARSE_CLOSE_R = 0.1
+SEED_COARSE_MIN_DT_R = 0.5
+#: threshold of the third seed set (faces ~1, frame and plate ~0.6 after flattening)
+SEED_HIGH_THRESHOLD = 0.8
+#: extra (coarse, high-threshold) seeds inside a face already fitted with at least this
+#: quality are skipped
+SEED_COARSE_SKIP_QUALITY = 0.6
+#: distance-transform maxima above this many largest radii are frame or plate, not rods
+SEED_MAX_DT_R = 1.6
+
+# --- sub-pixel circle fit ---------------------------------------------------------------
+#: rays per rod (5 degree spacing: >= 1 ray per 2 px of perimeter at 80 px/cm)
+N_RAYS = 72
+#: samples per ray
+N_SAMPLES = 48
+#: radial search window of the first pass, in units of the seed radius
+SEARCH_FIRST_R = (0.3, 2.4)
+#: search window of the middle refinement passes, in units of the fitted radius
+SEARCH_REFINE_R = (0.7, 1.3)
+#: the last refinement pass samples a band around the fitted edge of half-width
+#: clip(REFINE_HALF_R * r, *REFINE_HALF_PX) [px] with N_SAMPLES_REFINE samples
+#: (0.13-0.3 px spacing from small rods at 30 px/cm to large ones at 80 px/cm)
+REFINE_HALF_R = 0.3
+REFINE_HALF_PX = (2.5, 6.0)
+N_SAMPLES_REFINE = 40
+#: reweighting iterations of the robust circle fit
+IRLS_ITER = 8
+#: edge level of the refinement passes, as a fraction of the ray's own face level
+#: (gap = 0); high on the face->rim step so that a lit chamfer moves it least
+EDGE_LEVEL = 0.65
+#: number of refinement passes (rays re-cast from the fitted centre, normal to the edge)
+N_REFINE = 2
+#: Gaussian pre-smoothing of the flattened image before ray sampling [px]
+#: (reduces pixel noise in the edge location; the radius bias it adds is corrected)
+RAY_SMOOTH_SIGMA_PX = 0.8
+#: Tukey biweight constant in units of the robust residual scale
+TUKEY_C = 3.5
+#: floor of the robust residual scale [px] (avoids zero weights on clean edges)
+RESID_SCALE_FLOOR_PX = 0.08
+#: fits keep a rod only if at least this fraction of its rays is an inlier
+MIN_INLIER_FRAC = 0.45
+#: a fit whose inlier edge points scatter by more than this fraction of its radius is
+#: not a circle (plate, frame); real textured rods scatter by 1-2 %
+MAX_RMS_R = 0.04
+#: ... but never below this [px] (pixel noise on small rods at low scale)
+MAX_RMS_PX = 0.8
+#: reference residual RMS [px] in the quality score q = inliers * 1 / (1 + (rms/ref)^2)
+QUALITY_RMS_REF_PX = 0.6
+#: two fits whose centres are closer than this fraction of the smaller radius are one rod
+DUPLICATE_R = 0.6
+#: two fits overlapping by more than this fraction of the smaller radius cannot both be
+#: rods (contacts in a photo overlap by < ~0.05 r even with fit errors)
+CONFLICT_OVERLAP_R = 0.25
+#: free sizes with a known scale: the half-level edge lies inside the outline by the
+#: dark chamfer; measured on renderer photos (rim 0.02 cm, blur 0.8 px) with
+#: ``free_sizes=True``: -0.45, -1.08, -1.45 px at 30, 60, 80 px/cm, i.e. -0.015 to
+#: -0.018 cm; the correction adds this width [cm] x scale.  Without a scale (the real
+#: photos, no chamfer visible) nothing is added.
+FREE_RADIUS_BIAS_CM = 0.017
+#: a rod whose circle lies more than this fraction of its radius outside the photo is cut
+EDGE_CUT_R = 0.25
+
+# --- size estimate (free sizes or unknown scale) -------------------------------------------
+#: fits of the first, size-agnostic pass that count for the size estimate (real rod
+#: faces with speckle texture score 0.2-0.6)
+ESTIMATE_MIN_QUALITY = 0.25
+#: the smallest size hint is at least this fraction of the median fitted radius
+ESTIMATE_SMALL_MEDIAN_FRAC = 0.5
+
+# --- size classes ----------------------------------------------------------------------
+#: a rod belongs to a nominal class if |r / r_nominal - 1| is below this
+CLASS_TOL = 0.12
+#: radius bias of the edge fit searched for before classifying: the fitted edge lies
+#: inside the outline by the chamfer + a fraction of the blur (measured on renderer
+#: photos: 0.8-2.5 px at 30-80 px/cm), so the search runs from
+#: -(CLASS_OFFSET_MAX_R * r_small + CLASS_OFFSET_MAX_PX) to +CLASS_OFFSET_POS_PX;
+#: a wrong scale needs a far larger offset and is reported instead of being absorbed
+CLASS_OFFSET_MAX_R = 0.1
+CLASS_OFFSET_MAX_PX = 1.5
+CLASS_OFFSET_POS_PX = 0.5
+#: free sizes: sorted radii split into classes where consecutive radii differ by more
+#: than this relative step (real Schneebeli rods: classes ~1.2-1.5x apart)
+FREE_CLASS_GAP = 0.09
+
+# --- specimen region ------------------------------------------------------------------
+#: two rods are neighbours in the specimen graph if their gap is below this fraction of
+#: the smaller radius (contacting rods have ~0 gap; photoelastic discs sit apart)
+REGION_LINK_GAP_R = 0.8
+#: a box wall is where at least this many rod outlines line up within WALL_TOL_R
+WALL_MIN_SUPPORT = 4
+WALL_TOL_R = 0.1
+#: detections reaching beyond a wall by more than this (in small radii) are not rods
+WALL_OUTSIDE_R = 0.3
+#: ... and are dropped only if their face level is below this fraction of the median
+#: (the frame and the plate are duller than rod faces; sheared lower-half rods are not)
+WALL_DULL_FACE_FRAC = 0.85
+#: the specimen is the union of graph components holding at least this fraction of rods
+REGION_MIN_FRAC = 0.05
+
+# --- markers -------------------------------------------------------------------------------
+#: radial band of the coarse search, in units of the radius (the renderer's line runs
+#: from 0.10 to 0.82 r; hand-painted lines on real rods run through the face)
+MARKER_BAND_R = (0.4, 0.8)
+#: rings and angular bins of the coarse search
+MARKER_N_RINGS = 8
+MARKER_N_ANGLES = 360
+#: band-pass of each ring's angular profile, a difference of Gaussians whose widths are
+#: arc lengths max(px, fraction of r): passes the line, removes the highlight and the
+#: shading.  Tuned on renderer photos at 30-80 px/cm for the widest margin between
+#: marked and unmarked rods (score >= 5.9 marked, <= 4.4 unmarked, default camera)
+MARKER_SMOOTH_PX, MARKER_SMOOTH_R = 0.25, 0.01
+MARKER_BACKGROUND_PX, MARKER_BACKGROUND_R = 1.2, 0.06
+#: the noise of the profile is measured farther than this from the dip [deg]
+MARKER_EXCLUDE_DEG = 40.0
+#: the marker score is this quantile over the rings of each ring's dip depth in robust
+#: standard deviations (a line darkens all rings, a pit one or two)
+MARKER_RING_QUANTILE = 0.25
+#: a marker exists if its score exceeds this (see the band-pass numbers above)
+MARKER_MIN_SNR = 5.0
+#: a weaker dip (score >= MARKER_MIN_SNR_LINE) counts if it is a straight stripe: dark on
+#: at least MARKER_LINE_COVERAGE of the rows, row centroids within MARKER_LINE_RESID_PX
+#: of the fitted line (pits cover < 30 % of the rows)
+MARKER_MIN_SNR_LINE = 3.5
+MARKER_LINE_COVERAGE = 0.7
+MARKER_LINE_RESID_PX = 0.4
+#: refinement: rows along the line (from, to) in radii, rows and columns of the grid
+MARKER_ALONG_R = (0.15, 0.85)
+MARKER_ROWS = 24
+MARKER_COLS = 33
+#: half-width of the window across the line: max(px, fraction of r)
+MARKER_HALF_WIDTH_PX = 2.5
+MARKER_HALF_WIDTH_R = 0.2
+#: refinement iterations (each re-centres the window on the refined line)
+MARKER_REFINE_ITER = 2
+#: weight of the free straight-line fit against the line forced through the centre
+#: (their errors are partly opposite; 0.65 gave the lowest RMSE at 30 and 60 px/cm:
+#: 1.04 / 0.31 deg for small rods against 1.47 / 0.43 with the free fit alone)
+MARKER_FREE_WEIGHT = 0.65

@@ -1,0 +1,125 @@
+"""Detect the rods of a specimen photo and write one CSV row per rod.
+
+Writes PARTICLES.csv (id, x_px, y_px, r_px, x_m, y_m, r_m, size_class, marker_deg,
+quality, ...), a summary beside it (PARTICLES.summary.txt and .json: count per class,
+mass ratio, overlaps and gaps between fitted neighbours) and, with --overlay, a PNG of
+the fitted circles on the photo.  Flags win over the case file given with --meta.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+from imaging.errors import ImagingError
+from pipeline.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        vals = [float(v) for v in text.replace(" ", "").split(",") if v != ""]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+    if not vals:
+        raise argparse.ArgumentTypeError("expected at least one number")
+    return vals
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("photo", help="specimen photo (PNG, JPEG or TIFF; read by content)")
+    p.add_argument("-o", "--output", required=True, help="particles CSV to write")
+    p.add_argument("--px-per-cm", type=float, default=None, help="image scale [px/cm]; default: from the box's inner width")
+    p.add_argument("--meta", default=None, help="case file (TOML) with [imaging] and [apparatus] settings")
+    sizes = p.add_mutually_exclusive_group()
+    sizes.add_argument("--diameters-cm", type=_floats, default=None, help="nominal rod diameters [cm], e.g. 0.5,0.9")
+    sizes.add_argument("--free-sizes", action="store_true", default=None, help="rods of any size (no nominal list)")
+    p.add_argument("--distortion", type=_floats, default=None, help="radial lens coefficients k1[,k2]")
+    p.add_argument("--roi", type=_floats, default=None, help="specimen region x0,y0,x1,y1 [px] (default: found)")
+    p.add_argument("--box-width-cm", type=float, default=None, help="inner width of the box [cm] (default 20 or the case file)")
+    p.add_argument("--overlay", default=None, help="PNG to draw the fitted circles on")
+
+
+def _settings(args) -> dict:
+    from pipeline.case import load_config
+
+    cfg = load_config(args.meta)
+    img, app = cfg["imaging"], cfg["apparatus"]
+    s = {
+        "px_per_cm": img["px_per_cm"],
+        "diameters_cm": list(img["diameters_cm"]),
+        "free_sizes": bool(img["free_sizes"]),
+        "distortion": list(img["distortion"]),
+        "roi_px": img["roi_px"],
+        "box_width_m": float(app["width_m"]),
+    }
+    if args.px_per_cm is not None:
+        s["px_per_cm"] = args.px_per_cm
+    if args.diameters_cm is not None:
+        s["diameters_cm"], s["free_sizes"] = args.diameters_cm, False
+    if args.free_sizes:
+        s["free_sizes"] = True
+    if args.distortion is not None:
+        s["distortion"] = args.distortion
+    if args.roi is not None:
+        s["roi_px"] = args.roi
+    if args.box_width_cm is not None:
+        s["box_width_m"] = args.box_width_cm / 100.0
+    if s["px_per_cm"] is not None and not s["px_per_cm"] > 0:
+        raise ConfigError(f"--px-per-cm must be positive, got {s['px_per_cm']}")
+    if len(s["distortion"]) not in (1, 2):
+        raise ConfigError(f"--distortion takes k1 or k1,k2, got {len(s['distortion'])} values")
+    if s["roi_px"] is not None and len(s["roi_px"]) != 4:
+        raise ConfigError(f"--roi takes x0,y0,x1,y1, got {len(s['roi_px'])} values")
+    if not s["box_width_m"] > 0:
+        raise ConfigError(f"--box-width-cm must be positive, got {s['box_width_m'] * 100}")
+    return s
+
+
+def run(args) -> int:
+    from imaging.detect import detect, format_summary
+    from imaging.io import read_image, write_image_atomic, write_text_atomic
+
+    s = _settings(args)
+    out = Path(args.output)
+    if out.exists() and out.is_dir():
+        raise ImagingError(f"output path is a folder: {out}; give a file name such as particles.csv")
+    image = read_image(args.photo)
+    res = detect(
+        image,
+        px_per_cm=s["px_per_cm"],
+        diameters_cm=s["diameters_cm"],
+        free_sizes=s["free_sizes"],
+        distortion=s["distortion"],
+        roi_px=s["roi_px"],
+        box_width_m=s["box_width_m"],
+    )
+    text = format_summary(res.summary)
+    for line in text.splitlines():
+        log.info("%s", line)
+    # outputs: everything is computed first, then written atomically, CSV last
+    stem = out.with_suffix("")
+    if args.overlay:
+        write_image_atomic(args.overlay, res.overlay(image))
+    write_text_atomic(str(stem) + ".summary.txt", text + "\n")
+    write_text_atomic(str(stem) + ".summary.json", json.dumps(_jsonable(res.summary), indent=2) + "\n")
+    res.write_csv(out)
+    print(f"{len(res)} rods -> {out}")
+    return 0
+
+
+def _jsonable(obj):
+    import numpy as np
+
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj

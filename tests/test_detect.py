@@ -1,0 +1,185 @@
+"""Detection accuracy on freshly rendered photos, against the renderer's ground truth.
+
+The photos use the renderer's default camera (blur 0.8 px, barrel distortion k1 = -0.02,
+vignetting, illumination gradient, noise, JPEG 92), the detector gets only the scale
+and the distortion coefficients; the thresholds are those of the issue.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from imaging.bench import match_truth
+from imaging.detect import detect
+from imaging.errors import ImagingError
+from imaging.packing import bidisperse_packing
+from imaging.render import RenderOptions, render_specimen
+
+BOX_W = 0.20
+
+
+@pytest.fixture(scope="module")
+def packing():
+    """A settled bidisperse specimen 20 cm x 6 cm (~330 rods), markers at random angles."""
+    rng = np.random.default_rng(12345)
+    pk = bidisperse_packing(width_m=BOX_W, height_m=0.06, rng=rng)
+    marker = rng.uniform(0.0, 360.0, len(pk.r_m))
+    return pk, marker
+
+
+def _render(packing, px_per_cm, seed=7, **opts):
+    pk, marker = packing
+    return render_specimen(pk.xy_m, pk.r_m, marker, box_width_m=BOX_W,
+                           options=RenderOptions(px_per_cm=px_per_cm, **opts), rng=seed, size_class=pk.size_class)
+
+
+@pytest.fixture(scope="module")
+def photo30(packing):
+    return _render(packing, 30.0)
+
+
+@pytest.fixture(scope="module")
+def photo60(packing):
+    return _render(packing, 60.0)
+
+
+def _check(m, *, recall, centre, marker, radius=0.15, radius_bias=0.10):
+    assert m["recall"] >= recall, m
+    assert m["precision"] >= recall, m
+    assert m["class_errors"] == 0, m
+    assert m["centre_rmse_px"] <= centre, m
+    assert m["radius_rmse_px"] <= radius, m
+    assert abs(m["radius_bias_px"]) <= radius_bias, m
+    assert m["marker_found"] >= 0.99, m
+    assert m["marker_rmse_deg"] <= marker, m
+
+
+def test_accuracy_30px_per_cm(photo30):
+    res = detect(photo30.image, px_per_cm=30.0, distortion=photo30.lens.k)
+    m = match_truth(res, photo30.truth, tol_px=0.125 * 30)
+    _check(m, recall=0.995, centre=0.20, marker=1.5)
+
+
+def test_accuracy_60px_per_cm(photo60):
+    res = detect(photo60.image, px_per_cm=60.0, distortion=photo60.lens.k)
+    m = match_truth(res, photo60.truth, tol_px=0.125 * 60)
+    _check(m, recall=0.999, centre=0.10, marker=0.5)
+
+
+def test_physical_frame_matches_truth(photo60):
+    """x_m, y_m (undistorted, origin at the inner bottom-left corner) agree with the input."""
+    res = detect(photo60.image, px_per_cm=60.0, distortion=photo60.lens.k)
+    t_xy = np.column_stack([photo60.truth["x_px"], photo60.truth["y_px"]])
+    from scipy.spatial import cKDTree
+
+    d, j = cKDTree(t_xy).query(res.xy_px)
+    assert np.all(d < 1.0)
+    err_m = res.xy_m - np.column_stack([photo60.truth["x_m"], photo60.truth["y_m"]])[j]
+    px = 1.0 / photo60.px_per_m
+    # the origin comes from the rods against the walls and the floor: a fraction of a px
+    assert np.sqrt(np.mean(np.sum(err_m**2, axis=1))) < 0.35 * px
+    np.testing.assert_allclose(res.r_m, photo60.truth["r_m"][j], rtol=1e-9)
+    # the measured radius (kept beside the nominal one) within ~0.1 px
+    assert np.sqrt(np.mean((res.r_m_measured - photo60.truth["r_m"][j]) ** 2)) < 0.1 * px
+    np.testing.assert_allclose(res.origin_px, photo60.origin_px, atol=0.35)
+
+
+def test_scale_from_box_width(photo30):
+    """Without a scale, the box's inner width (20 cm) gives it to better than 0.2 %."""
+    res = detect(photo30.image, px_per_cm=None, distortion=photo30.lens.k, box_width_m=BOX_W)
+    assert res.px_per_m == pytest.approx(photo30.px_per_m, rel=2e-3)
+    m = match_truth(res, photo30.truth, tol_px=0.125 * 30)
+    assert m["recall"] >= 0.995 and m["class_errors"] == 0
+
+
+def test_hard_lighting_and_low_contrast(packing):
+    """Strong uneven lighting plus low contrast and more noise, at 40 px/cm."""
+    rr = _render(packing, 40.0, seed=11, illumination_gradient=(0.5, -0.35), vignetting=0.45,
+                 contrast=0.5, noise_sigma=3.0)
+    res = detect(rr.image, px_per_cm=40.0, distortion=rr.lens.k)
+    m = match_truth(res, rr.truth, tol_px=0.125 * 40)
+    assert m["recall"] >= 0.999 and m["precision"] >= 0.999, m
+    assert m["class_errors"] == 0
+    assert m["centre_rmse_px"] <= 0.15, m
+    assert m["marker_rmse_deg"] <= 1.5, m  # the 30 px/cm bound (40 px/cm, hard light)
+    assert m["marker_found"] >= 0.98, m
+
+
+def test_no_markers_gives_empty_angles(packing):
+    rr = _render(packing, 40.0, seed=3, marker=False)
+    res = detect(rr.image, px_per_cm=40.0, distortion=rr.lens.k)
+    m = match_truth(res, rr.truth, tol_px=5.0)
+    assert m["recall"] >= 0.999
+    assert np.mean(np.isfinite(res.marker_deg)) < 0.01  # texture is not taken for a marker
+
+
+def test_free_sizes_finds_the_two_classes(photo60):
+    res = detect(photo60.image, px_per_cm=60.0, distortion=photo60.lens.k, free_sizes=True)
+    m = match_truth(res, photo60.truth, tol_px=7.5)
+    assert m["recall"] >= 0.999 and m["class_errors"] == 0
+    np.testing.assert_allclose(np.sort(res.class_diameters_m), [0.005, 0.009], rtol=0.06)
+
+
+def test_roi_excludes_outside(photo30):
+    """An explicit ROI keeps only the rods whose centres lie in it."""
+    x0, y0 = photo30.roi_px[:, 0].min(), photo30.roi_px[:, 1].min()
+    x1, y1 = photo30.roi_px[:, 0].max(), photo30.roi_px[:, 1].max()
+    xm = 0.5 * (x0 + x1)
+    res = detect(photo30.image, px_per_cm=30.0, distortion=photo30.lens.k, roi_px=(x0, y0, xm, y1))
+    assert np.all(res.xy_px[:, 0] <= xm + 1e-9)
+    left = photo30.truth["x_px"] < xm - 0.45 * 30
+    assert len(res) >= left.sum()
+    # origin comes from the ROI corner: x_m of a rod is its distance from the ROI's left side
+    assert np.all(res.xy_m[:, 0] > 0)
+
+
+def test_summary_reports_classes_and_gaps(photo30):
+    res = detect(photo30.image, px_per_cm=30.0, distortion=photo30.lens.k)
+    s = res.summary
+    counts = np.bincount(photo30.truth["size_class"])
+    assert s["count_per_class"] == [int(c) for c in counts]
+    # mass ratio of the renderer's packing is 3 : 2 by construction (within a rod or two)
+    assert s["mass_ratio"][0] == pytest.approx(0.6, abs=0.03)
+    g = s["neighbour_gaps"]
+    assert g["n_pairs"] > len(res)  # a dense packing has > 2 contacts per rod
+    assert g["max_overlap_px"] < 0.5  # digitisation leaves no large overlaps
+    text = res.summary_text()
+    assert "class 0" in text and "overlapping" in text
+
+
+def test_blank_and_rodless_images_raise():
+    with pytest.raises(ImagingError, match="blank"):
+        detect(np.zeros((200, 300, 3), np.uint8), px_per_cm=30.0)
+    with pytest.raises(ImagingError, match="blank"):
+        detect(np.full((200, 300), 255, np.uint8), px_per_cm=30.0)
+    # a smooth ramp: contrast but no faces
+    ramp = np.tile(np.linspace(0, 255, 300).astype(np.uint8), (200, 1))
+    with pytest.raises(ImagingError, match="no rod"):
+        detect(ramp, px_per_cm=30.0)
+
+
+def test_wrong_scale_raises(photo30):
+    with pytest.raises(ImagingError, match="no rod matches the nominal diameters"):
+        detect(photo30.image, px_per_cm=80.0, distortion=photo30.lens.k)
+
+
+def test_read_image_by_content(tmp_path):
+    """Format from the bytes, not the suffix; 16-bit and RGBA kept / converted to RGB."""
+    import cv2
+
+    from imaging.io import read_image, to_float
+
+    rgb = np.zeros((20, 30, 3), np.uint8)
+    rgb[..., 0] = 200  # red in RGB
+    ok, png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    (tmp_path / "red.jpg").write_bytes(png.tobytes())  # PNG data behind a .jpg name
+    im = read_image(tmp_path / "red.jpg")
+    assert im.shape == (20, 30, 3) and im[0, 0, 0] == 200 and im[0, 0, 2] == 0
+    g16 = np.full((20, 30), 40000, np.uint16)
+    cv2.imwrite(str(tmp_path / "g16.tif"), g16)
+    im16 = read_image(tmp_path / "g16.tif")
+    assert im16.dtype == np.uint16 and to_float(im16)[0, 0] == pytest.approx(40000 / 65535)
+    rgba = np.dstack([rgb, np.full((20, 30), 255, np.uint8)])
+    cv2.imwrite(str(tmp_path / "a.png"), cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA))
+    assert read_image(tmp_path / "a.png").shape == (20, 30, 3)
