@@ -89,7 +89,8 @@ def apparatus(cfg: dict, specimen_top_m: float | None = None) -> Apparatus:
 def model_radii(table: dict, cfg: dict) -> np.ndarray:
     """Nominal class radii (default) or the measured ones, m."""
     if cfg["material"]["use_measured_radius"] or cfg["imaging"]["free_sizes"]:
-        return table["r_m"].copy()
+        # with nominal diameters the detection's r_m is the class radius; the fit is r_m_measured
+        return table.get("r_m_measured", table["r_m"]).astype(np.float64).copy()
     d = np.sort(np.asarray(cfg["imaging"]["diameters_cm"], dtype=np.float64)) / 100.0
     cls = table["size_class"]
     if cls.min() < 0 or cls.max() >= d.size:
