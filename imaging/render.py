@@ -132,6 +132,10 @@ class RenderOptions:
         its thickness.
     plate_shift_m : float
         Horizontal offset of the loading plate from the box centre, m.
+    view_m : tuple of 4 float or None
+        Field of view ``(x_min, x_max, y_min, y_max)`` in the physical frame, m: a camera
+        that stays put gives photos of one size whatever the box does. None = the frame,
+        the rods and the plate with ``margin_cm`` around them.
     light_deg : float
         Direction of the light in the image plane (CCW from +x, 135 = upper left); the
         specular highlight sits on that side of every rod.
@@ -174,6 +178,7 @@ class RenderOptions:
     plate_y_m: float | None = None
     upper_depth_m: float | None = None
     plate_shift_m: float = 0.0
+    view_m: tuple[float, float, float, float] | None = None
     light_deg: float = 135.0
     highlight: float = 0.22
     shading: float = 0.10
@@ -645,6 +650,10 @@ def render_specimen(xy_m, r_m, marker_deg, *, box_width_m: float = 0.20, lower_d
         x_min = min(x_min, float(np.min(xy_m[:, 0] - r_m)) - m)
         x_max = max(x_max, float(np.max(xy_m[:, 0] + r_m)) + m)
         y_min = min(y_min, float(np.min(xy_m[:, 1] - r_m)) - m)
+    if opt.view_m is not None:
+        x_min, x_max, y_min, y_max = (float(v) for v in opt.view_m)
+        if not (x_max > x_min and y_max > y_min):
+            raise ImagingError(f"view_m {opt.view_m} must be (x_min, x_max, y_min, y_max) with max > min")
     w_px = int(np.ceil((x_max - x_min) * ppm))
     h_px = int(np.ceil((y_max - y_min) * ppm))
     if w_px * h_px > 60e6:

@@ -344,3 +344,16 @@ def test_px_to_m_inverts_m_to_px():
     px = res.m_to_px(xy)
     assert np.allclose(px, np.c_[res.truth["x_px"], res.truth["y_px"]], atol=1e-9)
     assert np.allclose(res.px_to_m(px), xy, atol=1e-10)
+
+
+def test_fixed_view_gives_one_photo_size_whatever_the_shift():
+    xy = np.array([[0.05, 0.02], [0.10, 0.03]])
+    r = np.array([0.0025, 0.0045])
+    sizes = set()
+    for shift in (0.0, 0.004, 0.01):
+        opt = RenderOptions.ideal(px_per_cm=20, lower_shift_m=shift, view_m=(-0.03, 0.24, -0.03, 0.08))
+        res = render_specimen(xy, r, [0.0, 90.0], box_width_m=0.2, lower_depth_m=0.03, options=opt, rng=1)
+        sizes.add(res.image.shape)
+        # the origin is where the view puts it: x_min = -3 cm at 20 px/cm -> 60 px from the left edge
+        assert res.origin_px[0] == pytest.approx(-0.5 + 0.03 * 2000)
+    assert sizes == {(int(np.ceil(0.11 * 2000)), int(np.ceil(0.27 * 2000)), 3)}
