@@ -1,0 +1,117 @@
+"""Track the rods of the first photo into later photos: displacement and rotation per rod.
+
+Writes TRACKS.csv with one row per rod and later photo: frame, file, id, x_px, y_px
+(first photo), x1_px, y1_px (later photo), dx_px, dy_px, dtheta_deg (CCW positive, in
+(-180, 180]), dx_m, dy_m (physical, y up), quality, status (``ok`` or why the link was
+refused), zncc, uniqueness, ..., and the incremental motion since the previous photo.
+Refused links have empty displacements.  Later photos come from the command line or
+from ``[[photos.during]]`` of the case file (--meta), whose ``x_m`` serve as priors.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+from imaging.errors import ImagingError
+from pipeline.cli_common import add_config_arguments, progress_bar
+from pipeline.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(p) -> None:
+    p.add_argument("before", help="photo before shearing (the rods are detected in it)")
+    p.add_argument("after", nargs="*", help="later photo(s), in the order taken (default: photos.during of --meta)")
+    p.add_argument("-o", "--output", required=True, help="tracks CSV to write")
+    p.add_argument("--px-per-cm", type=float, default=None, help="image scale [px/cm] (default: case file or box width)")
+    p.add_argument("--particles", default=None, help="particles CSV of the first photo from `rodshear detect` "
+                   "(default: detect now)")
+    p.add_argument("--shift-cm", type=float, default=None,
+                   help="known shear displacement of the later photo [cm]; a prior only")
+    p.add_argument("--max-rot-deg", type=float, default=25.0, help="largest rotation searched without a prior [deg]")
+    add_config_arguments(p)
+
+
+def _read_particles(path):
+    import csv
+
+    import numpy as np
+
+    from imaging.track import Rods
+
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+    except OSError as exc:
+        raise ImagingError(f"cannot read particles file {path}: {exc.strerror or exc}") from None
+    need = ("x_px", "y_px", "r_px")
+    if not rows or any(k not in rows[0] for k in need):
+        raise ImagingError(f"{path} is not a particles CSV (needs columns {', '.join(need)}); write it with rodshear detect")
+
+    def col(name, default=np.nan):
+        return np.array([float(r[name]) if r.get(name, "") not in ("", None) else default for r in rows])
+
+    ids = col("id", 0).astype(int) if "id" in rows[0] else None
+    sc = col("size_class", 0).astype(int) if "size_class" in rows[0] else None
+    return Rods(xy_px=np.column_stack([col("x_px"), col("y_px")]), r_px=col("r_px"),
+                marker_deg=col("marker_deg") if "marker_deg" in rows[0] else None, size_class=sc, ids=ids)
+
+
+def run(args) -> int:
+    from imaging.io import read_image, write_csv_atomic
+    from imaging.track import SERIES_COLUMNS, TRACK_COLUMNS, detect_rods, track_series
+    from pipeline.case import load_config
+
+    cfg = load_config(args.meta, args.set)
+    img_cfg = cfg["imaging"]
+    px_per_cm = args.px_per_cm if args.px_per_cm is not None else img_cfg["px_per_cm"]
+    if px_per_cm is not None and not px_per_cm > 0:
+        raise ConfigError(f"--px-per-cm must be positive, got {px_per_cm}")
+    out = Path(args.output)
+    if out.exists() and out.is_dir():
+        raise ImagingError(f"output path is a folder: {out}; give a file name such as tracks.csv")
+    afters = list(args.after)
+    shifts_m = [args.shift_cm / 100.0 if args.shift_cm is not None else None] * len(afters)
+    if not afters:
+        during = cfg["photos"]["during"]
+        if not during:
+            raise ConfigError("no later photo: give AFTER on the command line or [[photos.during]] in the case file")
+        base = Path(args.meta).parent if args.meta else Path(".")
+        afters = [str(base / d["file"]) for d in during]
+        shifts_m = [d["x_m"] for d in during]
+    before = read_image(args.before)
+    if args.particles:
+        rods = _read_particles(args.particles)
+        if px_per_cm is not None:
+            rods.px_per_m = px_per_cm * 100.0
+        rods.lens_k = tuple(img_cfg["distortion"]) + (0.0,) * (2 - len(img_cfg["distortion"]))
+    else:
+        rods, _det = detect_rods(before, px_per_cm=px_per_cm, diameters_cm=img_cfg["diameters_cm"],
+                                 free_sizes=img_cfg["free_sizes"], distortion=img_cfg["distortion"],
+                                 roi_px=img_cfg["roi_px"], box_width_m=cfg["apparatus"]["width_m"])
+    images = [read_image(a) for a in afters]
+    ppm = rods.px_per_m
+    priors = [None if (s is None or ppm is None) else (s * ppm, 0.0) for s in shifts_m]
+    with progress_bar("track", len(images), "photos", enabled=not args.quiet) as bar:
+        results = track_series(before, images, rods, shift_priors_px=priors, max_rot_deg=args.max_rot_deg,
+                               progress=lambda k: bar.to(k + 1))
+    header = ["frame", "file"] + list(TRACK_COLUMNS) + list(SERIES_COLUMNS)
+    rows = []
+    for k, (name, res) in enumerate(zip(afters, results)):
+        rows += [[k + 1, Path(name).name] + r for r in res.rows()]
+    write_csv_atomic(out, header, rows)
+    for name, res in zip(afters, results):
+        s = res.summary
+        bad = {k: v for k, v in s["status_counts"].items() if k != "ok" and v}
+        text = f"{Path(name).name}: {s['n_linked']} of {s['n_rods']} rods linked"
+        if bad:
+            text += " (not linked: " + ", ".join(f"{v} {k}" for k, v in bad.items()) + ")"
+        print(text)
+        if "warning" in s:
+            print(f"warning: {s['warning']}")
+    if args.verbose_json:
+        print(json.dumps([r.summary for r in results], indent=2, default=float))
+    print(f"-> {out}")
+    return 0

@@ -1,0 +1,266 @@
+"""Tracking rods from the first photo into later ones, against the renderer's truth."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+
+import numpy as np
+import pytest
+
+from imaging.bench_track import evaluate, shear_step_pair
+from imaging.errors import ImagingError
+from imaging.track import Rods, detect_rods, track, track_series
+
+
+@pytest.fixture(scope="module")
+def pair60():
+    pair = shear_step_pair(0, 60.0, 0.004)
+    rods, _ = detect_rods(pair.before.image, px_per_cm=60.0)
+    return pair, rods, track(pair.before.image, pair.after.image, rods, px_per_cm=60.0)
+
+
+@pytest.fixture(scope="module")
+def pair30():
+    pair = shear_step_pair(2, 30.0, 0.004)
+    rods, _ = detect_rods(pair.before.image, px_per_cm=30.0)
+    return pair, rods, track(pair.before.image, pair.after.image, rods, px_per_cm=30.0)
+
+
+def test_cli_case_file_series(pair30, tmp_path):
+    import pipeline.cli_track as cli
+
+    pair, _rods, _ = pair30
+    pair.before.write(tmp_path / "before.png")
+    pair.after.write(tmp_path / "after.png")
+    (tmp_path / "case.toml").write_text(
+        '[imaging]\npx_per_cm = 30.0\n'
+        '[[photos.during]]\nfile = "after.png"\nx_m = 0.004\n'
+        '[[photos.during]]\nfile = "after.png"\nx_m = 0.004\n')
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    out = tmp_path / "tracks.csv"
+    args = parser.parse_args([str(tmp_path / "before.png"), "-o", str(out), "--meta", str(tmp_path / "case.toml"),
+                              "--quiet"])
+    assert cli.run(args) == 0
+    with open(out, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    second = [r for r in rows if r["frame"] == "2" and r["status"] == "ok"]
+    assert len(second) >= 0.99 * len(rows) / 2
+    # the same photo twice: no motion between frames 1 and 2
+    inc = np.array([[float(r["inc_dx_px"]), float(r["inc_dy_px"])] for r in second])
+    assert np.abs(inc).max() < 1e-3
+
+
+def _truth_rods(pair):
+    t = pair.before.truth
+    return Rods(xy_px=np.column_stack([t["x_px"], t["y_px"]]), r_px=t["r_px"], marker_deg=t["marker_deg"],
+                size_class=t["size_class"], px_per_m=pair.before.px_per_m)
+
+
+def test_targets_60_px_per_cm(pair60):
+    pair, rods, res = pair60
+    m = evaluate(pair, res)
+    assert m["n_matched"] == m["n_truth"], "detection missed rods; tracking cannot find them"
+    assert m["n_wrong"] == 0
+    assert m["recall"] >= 0.999
+    assert m["rmse_px"] <= 0.05
+    assert m["rmse_deg"] <= 0.3
+
+
+def test_targets_30_px_per_cm(pair30):
+    pair, rods, res = pair30
+    m = evaluate(pair, res)
+    assert m["n_wrong"] == 0
+    assert m["recall"] >= 0.999
+    assert m["rmse_px"] <= 0.10
+    assert m["rmse_deg"] <= 1.0
+
+
+def test_rigid_motions_found(pair60):
+    pair, _rods, res = pair60
+    shift_px = pair.shift_m * pair.before.px_per_m
+    modes = np.asarray(res.modes_px)
+    # the two halves' motions (the upper half rises, and the frame with it) are peaks
+    upper = pair.d_px[pair.d_px[:, 0] < 0.05 * shift_px]
+    lower = pair.d_px[pair.d_px[:, 0] > 0.95 * shift_px]
+    for part in (upper, lower):
+        assert len(part) > 100
+        m = np.median(part, axis=0)
+        assert np.min(np.hypot(modes[:, 0] - m[0], modes[:, 1] - m[1])) < 1.0
+
+
+def test_physical_displacement(pair60):
+    pair, _rods, res = pair60
+    ppm = pair.before.px_per_m
+    ok = res.linked
+    # no lens model given: metres are pixels / scale, y up
+    assert np.allclose(res.d_m[ok, 0], res.d_px[ok, 0] / ppm, atol=1e-9)
+    assert np.allclose(res.d_m[ok, 1], -res.d_px[ok, 1] / ppm, atol=1e-9)
+    # the lower half moved by the shear displacement along +x
+    lower = ok & (res.d_px[:, 0] > 0.9 * pair.shift_m * ppm)
+    assert np.median(res.d_m[lower, 0]) == pytest.approx(pair.shift_m, rel=0.02)
+
+
+def test_different_sizes_is_an_error(pair30):
+    pair, rods, _ = pair30
+    with pytest.raises(ImagingError, match="differ in size"):
+        track(pair.before.image, pair.after.image[:-10], rods)
+
+
+def test_another_scale_is_an_error(pair30):
+    import cv2
+
+    pair, rods, _ = pair30
+    h, w = pair.after.image.shape[:2]
+    zoomed = cv2.resize(pair.after.image, None, fx=1.15, fy=1.15, interpolation=cv2.INTER_LINEAR)[:h, :w]
+    with pytest.raises(ImagingError, match=r"another scale: its rods appear 1\.1[4-6]x"):
+        track(pair.before.image, np.ascontiguousarray(zoomed), rods)
+
+
+def test_another_specimen_links_nothing_wrong(pair30):
+    pair, rods, _ = pair30
+    # a mirrored photo shows other arrangements and mirrored faces: nothing may link
+    other = np.ascontiguousarray(pair.after.image[:, ::-1])
+    res = track(pair.before.image, other, rods)
+    assert res.linked.sum() == 0
+    assert res.summary["n_not_linked"] >= 0.98 * len(res)
+    assert "another specimen" in res.summary.get("warning", "")
+
+
+def test_rods_leaving_the_view(pair30):
+    pair, rods, _ = pair30
+    k = 40  # the camera's view moves right by k px: rods near the left edge leave it
+    after = np.zeros_like(pair.after.image)
+    after[:, : -k] = pair.after.image[:, k:]
+    res = track(pair.before.image, after, rods)
+    truth = _truth_rods(pair)
+    x1 = truth.xy_px[:, 0] + pair.d_px[:, 0] - k
+    gone = x1 - truth.r_px < 0
+    from scipy.spatial import cKDTree
+
+    _, j = cKDTree(truth.xy_px).query(res.xy0_px)
+    err = np.hypot(res.d_px[:, 0] - (pair.d_px[j, 0] - k), res.d_px[:, 1] - pair.d_px[j, 1])
+    assert np.all(err[res.linked] < 1.0), "a wrong link"
+    assert not np.any(res.linked & gone[j])
+    assert res.summary["status_counts"]["left_view"] >= 0.8 * gone.sum()
+    assert res.linked.sum() >= 0.99 * np.sum(~gone[j] & (x1[j] - truth.r_px[j] > 2))
+
+
+def test_series_cumulative_and_incremental(pair30):
+    pair, rods, _ = pair30
+    k = 5  # a second later photo: the same scene seen 5 px further right
+    later = np.zeros_like(pair.after.image)
+    later[:, : -k] = pair.after.image[:, k:]
+    res1, res2 = track_series(pair.before.image, [pair.after.image, later], rods)
+    both = res1.linked & res2.linked
+    assert both.sum() >= 0.95 * len(res1)
+    assert np.allclose(res2.inc_d_px[both, 0], -k, atol=0.05)
+    assert np.allclose(res2.inc_d_px[both, 1], 0.0, atol=0.05)
+    assert np.allclose(res2.inc_dtheta_deg[both], 0.0, atol=0.3)
+    assert np.allclose(res1.inc_d_px[res1.linked], res1.d_px[res1.linked])
+
+
+def test_cli_writes_tracks(pair30, tmp_path):
+    import pipeline.cli_track as cli
+
+    pair, _rods, _ = pair30
+    b, a = tmp_path / "before.png", tmp_path / "after.png"
+    pair.before.write(b)
+    pair.after.write(a)
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    out = tmp_path / "tracks.csv"
+    args = parser.parse_args([str(b), str(a), "-o", str(out), "--px-per-cm", "30", "--shift-cm", "0.4", "--quiet"])
+    assert cli.run(args) == 0
+    with open(out, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    need = {"id", "x_px", "y_px", "x1_px", "y1_px", "dx_px", "dy_px", "dtheta_deg", "dx_m", "dy_m", "quality"}
+    assert need <= set(rows[0])
+    ok = [r for r in rows if r["status"] == "ok"]
+    assert len(ok) >= 0.99 * len(rows)
+    th = np.array([float(r["dtheta_deg"]) for r in ok])
+    assert np.all((th > -180) & (th <= 180))
+    # the lower half moved by 0.4 cm = 12 px at 30 px/cm
+    dx = np.array([float(r["dx_px"]) for r in ok])
+    assert np.sum(np.abs(dx - 12.0) < 1.0) > 100
+
+
+# --- the compiled pieces against plain NumPy and known warps --------------------------------
+def _keys_ref(t):
+    t = np.abs(t)
+    return np.where(t < 1, (1.5 * t - 2.5) * t * t + 1, np.where(t < 2, ((-0.5 * t + 2.5) * t - 4) * t + 2, 0.0))
+
+
+def test_bicubic_matches_numpy_reference():
+    from imaging.track import _sample_many
+
+    rng = np.random.default_rng(5)
+    img = rng.normal(size=(20, 24))
+    x = rng.uniform(1, 21, 200)
+    y = rng.uniform(1, 17, 200)
+    ref = np.empty(200)
+    for k in range(200):
+        ix, iy = int(np.floor(x[k])), int(np.floor(y[k]))
+        wx = _keys_ref(x[k] - np.arange(ix - 1, ix + 3))
+        wy = _keys_ref(y[k] - np.arange(iy - 1, iy + 3))
+        ref[k] = wy @ img[iy - 1 : iy + 3, ix - 1 : ix + 3] @ wx
+    assert np.allclose(_sample_many(img, x, y), ref, atol=1e-12)
+    # cubic convolution reproduces a linear ramp exactly
+    ramp = np.add.outer(0.3 * np.arange(20), 0.7 * np.arange(24))
+    assert np.allclose(_sample_many(ramp, x, y), 0.3 * y + 0.7 * x, atol=1e-12)
+
+
+def test_refine_recovers_a_known_rigid_warp():
+    import cv2
+
+    from imaging.track import MASK_R, _refine, _smooth, _templates
+
+    rng = np.random.default_rng(11)
+    h, w = 160, 200
+    img0 = cv2.GaussianBlur(rng.normal(size=(h, w)).astype(np.float32), (0, 0), 1.5)
+    centres = np.array([[60.3, 70.6], [130.7, 85.2]])
+    t_true = np.array([[2.37, -1.61], [-3.2, 0.45]])
+    th_true = np.array([4.0, -7.5])  # deg, CCW on screen
+    img1 = np.zeros_like(img0)
+    # each disc of the later image is the first image turned about the rod centre and moved
+    yy, xx = np.mgrid[0:h, 0:w]
+    for c, t, th in zip(centres, t_true, th_true):
+        m = cv2.getRotationMatrix2D((float(c[0]), float(c[1])), float(th), 1.0)
+        m[:, 2] += t
+        warped = cv2.warpAffine(img0, m, (w, h), flags=cv2.INTER_CUBIC)
+        disc = (xx - c[0] - t[0]) ** 2 + (yy - c[1] - t[1]) ** 2 < 30 ** 2
+        img1[disc] = warped[disc]
+    rods = Rods(xy_px=centres, r_px=[25.0, 25.0])
+    rad = MASK_R * rods.r_px
+    p0 = np.column_stack([t_true + 0.8, np.radians(th_true - 2.0)])
+    sel = np.arange(2)
+    p1, *_ = _refine(_smooth(img1, 1.5), _templates(_smooth(img0, 1.5), rods, rad, False), rods, p0, sel)
+    p2, z, zt, _it = _refine(img1, _templates(img0, rods, rad, False), rods, p1, sel)
+    assert np.allclose(p2[:, :2], t_true, atol=0.02)
+    assert np.allclose(np.degrees(p2[:, 2]), th_true, atol=0.1)
+    assert np.all(z > 0.99)
+
+
+@pytest.fixture(scope="module")
+def small_no_marker():
+    pair = shear_step_pair(4, 60.0, 0.004, no_marker_frac=1.0, width_m=0.10, height_m=0.08, lower_depth_m=0.04)
+    rods = _truth_rods(pair)
+    return pair, track(pair.before.image, pair.after.image, rods)
+
+
+def test_rotation_from_texture_without_markers(small_no_marker):
+    pair, res = small_no_marker
+    m = evaluate(pair, res)
+    assert m["n_wrong"] == 0
+    assert m["recall"] >= 0.95  # small rods with faint texture are refused, not guessed
+    assert m["rmse_deg"] <= 0.6  # texture only; with markers 0.19 deg at this scale
+    assert m["rmse_px"] <= 0.05
+
+
+def test_one_centimetre_shift_makes_no_wrong_link():
+    pair = shear_step_pair(5, 30.0, 0.010, width_m=0.10, height_m=0.08, lower_depth_m=0.04)
+    res = track(pair.before.image, pair.after.image, _truth_rods(pair))
+    m = evaluate(pair, res)
+    assert m["n_wrong"] == 0
+    assert m["recall"] >= 0.97
