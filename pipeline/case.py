@@ -92,7 +92,9 @@ SCHEMA: dict[str, dict[str, Field]] = {
     },
     "run": {
         "seed": Field(0, "int", "seed of every random choice", lo=0, hi=2**63 - 1),
-        "threads": Field(1, "int", "numba threads", lo=1, hi=1024),
+        "threads": Field(1, "int", "numba threads of each model run", lo=1, hi=1024),
+        "processes": Field(0, "int", "processes for the friction angles' model runs; 0 = one per angle, up to the cores",
+                           lo=0, hi=1024),
     },
 }
 

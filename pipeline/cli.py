@@ -22,6 +22,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "detect": ("pipeline.cli_detect", "detect rods in a specimen photo -> particles.csv"),
     "settle": ("pipeline.cli_settle", "settle a particle table in the model box -> settled state"),
     "shear": ("pipeline.cli_shear", "run the direct shear test on a settled state -> record, snapshots"),
+    "track": ("pipeline.cli_track", "track every rod from the photo before shearing into a later photo"),
+    "run": ("pipeline.cli_run", "run the whole chain on a case folder -> figures and report"),
 }
 
 EXIT_USER_ERROR = 2

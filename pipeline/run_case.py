@@ -1,0 +1,362 @@
+"""``rodshear run``: a case folder through detection, settling, shearing, tracking and comparison.
+
+Stages and their folders under ``OUT``::
+
+    detect/            particles.csv, particles.summary.json, overlay.png
+    settle_phi16/      settled state per friction angle (settle each from the photo)
+    shear_phi16/       the shear test per friction angle
+    track/             tracks_x040.csv per photo during shearing (cumulative field)
+    compare/           compare_x040.csv per photo, metrics.csv (main friction angle)
+    figures/           fig03..fig13 (PNG, and SVG with --vector)
+    report.html        one self-contained page
+    run.json           provenance, stage list with timings
+
+A stage whose inputs and settings are unchanged is skipped (:mod:`pipeline.stages`);
+``force`` redoes every stage; an interrupted shear stage resumes from its checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from imaging.errors import ImagingError
+from pipeline import compare as cmp
+from pipeline.case import friction_angles, load_config
+from pipeline.errors import ConfigError
+from pipeline.stages import StageResult, run_stage
+
+log = logging.getLogger(__name__)
+
+#: Share of the rods of the first photo that must link in a later photo; below it the photo
+#: probably shows another specimen and the report says so.
+MIN_LINKED_SHARE = 0.5
+
+
+def phi_tag(phi: float) -> str:
+    """Folder tag of a friction angle: 16 -> ``phi16``, 8 -> ``phi08``, 12.5 -> ``phi12.5``."""
+    return f"phi{phi:02.0f}" if float(phi).is_integer() else f"phi{phi:g}"
+
+
+def photo_tag(x_m: float) -> str:
+    """File tag of a photo's shear displacement: 0.004 m -> ``x040`` (tenths of a mm)."""
+    return f"x{round(x_m * 1e4):03d}"
+
+
+def load_case(case_dir, overrides=None) -> tuple[dict, Path]:
+    """Read and check a case folder: ``case.toml`` and the photos it lists.
+
+    Raises
+    ------
+    ConfigError
+        No such folder, no ``case.toml``, no photo listed, or a listed photo missing.
+    """
+    case = Path(case_dir)
+    if not case.is_dir():
+        raise ConfigError(f"case folder not found: {case}")
+    toml = case / "case.toml"
+    if not toml.is_file():
+        raise ConfigError(f"{case} has no case.toml; write one with [photos] before = \"photo.jpg\" "
+                          "(see sample_images/case1/case.toml)")
+    cfg = load_config(toml, overrides)
+    before = cfg["photos"]["before"]
+    if not before:
+        raise ConfigError(f"{toml} names no photo: set [photos] before = \"<photo before shearing>\"")
+    for name in [before] + [p["file"] for p in cfg["photos"]["during"]]:
+        path = (case / name).resolve()
+        if case.resolve() not in path.parents and path.parent != case.resolve():
+            raise ConfigError(f"photo {name!r} lies outside the case folder; photos must be inside {case}")
+        if not path.is_file():
+            raise ConfigError(f"photo listed in case.toml not found: {case / name}")
+    xs = [p["x_m"] for p in cfg["photos"]["during"]]
+    if len(set(photo_tag(x) for x in xs)) != len(xs):
+        raise ConfigError("two [[photos.during]] entries have the same x_m; give each photo its own displacement")
+    return cfg, case
+
+
+def _shear_config(cfg: dict) -> dict:
+    """The shear stage's config: snapshots at every photo's displacement as well."""
+    out = json.loads(json.dumps(cfg))
+    xs = sorted(set(out["test"]["snapshots_m"]) | {p["x_m"] for p in cfg["photos"]["during"]})
+    out["test"]["snapshots_m"] = [x for x in xs if x <= out["test"]["x_max_m"]]
+    return out
+
+
+def run_case(case_dir, out_dir, overrides=None, force: bool = False, vector: bool = False,
+             progress_factory=None) -> dict:
+    """Run the whole chain on a case folder; returns the run summary (also in ``run.json``).
+
+    Parameters
+    ----------
+    case_dir : path
+        The case folder (``case.toml`` and photos).
+    out_dir : path
+        Output folder.
+    overrides : list of str, optional
+        ``section.key=value`` overrides of the case file.
+    force : bool
+        Redo every stage.
+    vector : bool
+        Also write SVG figures.
+    progress_factory : callable, optional
+        ``progress_factory(stage_name, total, unit)`` -> context manager yielding an object
+        with ``.to(value)``; the CLI passes tqdm bars.
+    """
+    from imaging.io import read_image
+
+    t0 = time.perf_counter()
+    cfg, case = load_case(case_dir, overrides)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    bars = progress_factory or _no_progress
+    stages: list[StageResult] = []
+    warnings: list[str] = []
+    photo_before = case / cfg["photos"]["before"]
+    during = sorted(cfg["photos"]["during"], key=lambda p: p["x_m"])
+
+    # ---- detection
+    img_cfg = {"imaging": cfg["imaging"], "width_m": cfg["apparatus"]["width_m"]}
+
+    def do_detect(folder: Path):
+        return _detect(read_image(photo_before), cfg, folder)
+
+    stages.append(run_stage("detect", out / "detect", [photo_before], img_cfg, do_detect, force,
+                            outputs=["particles.csv"]))
+    particles = out / "detect" / "particles.csv"
+
+    # ---- model stages, per friction angle (in parallel processes, one per angle and core)
+    phis = friction_angles(cfg)
+    shear_cfg = _shear_config(cfg)
+    jobs = [(phi, particles, out, cfg, shear_cfg, force) for phi in phis]
+    workers = min(len(jobs), os.cpu_count() or 1) if cfg["run"]["processes"] == 0 else cfg["run"]["processes"]
+    if workers > 1 and len(jobs) > 1:
+        import multiprocessing
+
+        log.info("model stages of %d friction angles in %d processes", len(jobs), workers)
+        with bars(f"model stages ({len(jobs)} angles in parallel)", len(jobs), "angles") as bar:
+            with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+                done = 0
+                for chain in pool.map(_model_chain, jobs):
+                    stages += chain
+                    done += 1
+                    bar.to(done)
+    else:
+        for job in jobs:
+            stages += _model_chain(job, bars)
+
+    # ---- tracking
+    track_inputs = [photo_before, particles] + [case / p["file"] for p in during]
+
+    def do_track(folder: Path):
+        return _track(photo_before, [case / p["file"] for p in during], during, particles, cfg, folder)
+
+    if during:
+        st = run_stage("track", out / "track", track_inputs, {"imaging": cfg["imaging"]}, do_track, force,
+                       outputs=[f"tracks_{photo_tag(p['x_m'])}.csv" for p in during])
+        stages.append(st)
+        for item in (st.value or {}).get("photos", []):
+            if item["linked_share"] < MIN_LINKED_SHARE:
+                warnings.append(f"photo {item['file']}: only {item['linked']} of {item['rods']} rods could be linked "
+                                "to the photo before shearing; it may show another specimen")
+
+    # ---- comparison (main friction angle)
+    main_tag = phi_tag(phis[0])
+    if during:
+        cmp_inputs = [out / "track" / f"tracks_{photo_tag(p['x_m'])}.csv" for p in during]
+        cmp_inputs += [out / f"shear_{main_tag}" / "timeseries.csv", out / f"settle_{main_tag}" / "state.npz"]
+
+        def do_compare(folder: Path):
+            return _compare(out, main_tag, during, folder)
+
+        stages.append(run_stage("compare", out / "compare", cmp_inputs, {"phi": phis[0]}, do_compare, force,
+                                outputs=["metrics.csv"]))
+
+    # ---- figures and report
+    fig_inputs = [p for st in stages for p in _stage_files(st)]
+
+    def do_figures(folder: Path):
+        return _figures_and_report(case, cfg, out, phis, during, folder, vector, warnings, stages)
+
+    stages.append(run_stage("figures", out / "figures", fig_inputs, {"vector": vector, "warnings": warnings},
+                            do_figures, force))
+    summary = {
+        "case": str(case), "out": str(out), "wall_time_s": time.perf_counter() - t0, "warnings": warnings,
+        "stages": [{"name": s.name, "status": s.status, "wall_time_s": s.wall_time_s, "folder": str(s.folder)}
+                   for s in stages],
+    }
+    from pipeline.model_stages import _provenance, _write_json
+
+    _write_json(out / "run.json", _provenance("run", cfg, True, **summary))
+    return summary
+
+
+def _model_chain(job, bars=None) -> list[StageResult]:
+    """Settle and shear for one friction angle (a process-pool task: arguments are plain data)."""
+    from pipeline.model_stages import run_settle, run_shear
+
+    phi, particles, out, cfg, shear_cfg, force = job
+    bars = bars or _no_progress
+    tag = phi_tag(phi)
+    cfg_phi = json.loads(json.dumps(cfg))
+    cfg_phi["material"]["phi_mu_deg"] = phi
+    settle_settings = {k: cfg_phi[k] for k in ("imaging", "apparatus", "material", "test", "settle")}
+    settle_settings["run"] = {"seed": cfg["run"]["seed"], "threads": cfg["run"]["threads"]}
+
+    def do_settle(folder: Path):
+        with bars(f"settle {tag}", 1.0, "of max time") as bar:
+            return _small(run_settle(particles, folder, cfg_phi, progress=bar.to))
+
+    chain = [run_stage(f"settle_{tag}", out / f"settle_{tag}", [particles], settle_settings, do_settle, force,
+                       outputs=["state.npz"])]
+    sc = json.loads(json.dumps(shear_cfg))
+    sc["material"]["phi_mu_deg"] = phi
+
+    def do_shear(folder: Path):
+        with bars(f"shear {tag}", sc["test"]["x_max_m"] * 100, "cm") as bar:
+            return run_shear(out / f"settle_{tag}", folder, sc, phi_mu_deg=phi, resume=True,
+                             progress=lambda x, xm: bar.to(x * 100))
+
+    shear_settings = {k: sc[k] for k in ("material", "test")}
+    shear_settings["run"] = settle_settings["run"]
+    chain.append(run_stage(f"shear_{tag}", out / f"shear_{tag}", [out / f"settle_{tag}" / "state.npz"],
+                           shear_settings, do_shear, force, outputs=["timeseries.csv", "summary.json"]))
+    return chain
+
+
+def _no_progress(name, total, unit):
+    import contextlib
+
+    class _Null:
+        def to(self, value):
+            pass
+
+    return contextlib.nullcontext(_Null())
+
+
+def _small(report: dict) -> dict:
+    return {k: v for k, v in report.items() if k != "history"}
+
+
+def _stage_files(st: StageResult) -> list[Path]:
+    return [st.folder / o for o in st.outputs if (st.folder / o).is_file()]
+
+
+def _detect(image, cfg: dict, folder: Path) -> dict:
+    from imaging.detect import detect, format_summary
+    from imaging.io import write_image_atomic, write_text_atomic
+
+    im = cfg["imaging"]
+    res = detect(image, px_per_cm=im["px_per_cm"], diameters_cm=None if im["free_sizes"] else im["diameters_cm"],
+                 free_sizes=im["free_sizes"], distortion=im["distortion"], roi_px=im["roi_px"],
+                 box_width_m=cfg["apparatus"]["width_m"])
+    write_image_atomic(folder / "overlay.png", res.overlay(image))
+    write_text_atomic(folder / "particles.summary.txt", format_summary(res.summary) + "\n")
+    summary = json.loads(json.dumps(res.summary, default=_jsonable))
+    write_text_atomic(folder / "particles.summary.json", json.dumps(summary, indent=2) + "\n")
+    res.write_csv(folder / "particles.csv")
+    return summary
+
+
+def _jsonable(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.floating,)):
+        return float(obj)
+    return str(obj)
+
+
+def _track(photo_before: Path, photos: list[Path], during: list[dict], particles: Path, cfg: dict,
+           folder: Path) -> dict:
+    from imaging.io import read_image
+    from imaging.track import Rods, track_series
+
+    before = read_image(photo_before)
+    afters = []
+    for p in photos:
+        img = read_image(p)
+        if img.shape[:2] != before.shape[:2]:
+            raise ImagingError(f"photo {p.name} is {img.shape[1]}x{img.shape[0]} px but the photo before shearing is "
+                               f"{before.shape[1]}x{before.shape[0]} px; use photos from the same camera set-up")
+        afters.append(img)
+    table = np.genfromtxt(particles, delimiter=",", names=True, dtype=None, encoding="utf-8",
+                          missing_values="", filling_values=np.nan)
+    table = np.atleast_1d(table)
+    px_per_m = _px_per_m(particles)
+    rods = Rods(xy_px=np.column_stack([table["x_px"], table["y_px"]]).astype(float), r_px=table["r_px"].astype(float),
+                marker_deg=np.asarray(table["marker_deg"], dtype=float), size_class=table["size_class"].astype(int),
+                px_per_m=px_per_m, lens_k=tuple(cfg["imaging"]["distortion"][:2]) if cfg["imaging"]["distortion"] else (0.0, 0.0),
+                ids=table["id"].astype(int))
+    results = track_series(before, afters, rods)
+    photos_info = []
+    for p, d, res in zip(photos, during, results):
+        res.write_csv(folder / f"tracks_{photo_tag(d['x_m'])}.csv")
+        linked = int(np.count_nonzero(res.linked))
+        photos_info.append({"file": p.name, "x_m": d["x_m"], "rods": len(res), "linked": linked,
+                            "linked_share": linked / max(1, len(res))})
+    return {"photos": photos_info}
+
+
+def _px_per_m(particles: Path) -> float | None:
+    summary = particles.with_name("particles.summary.json")
+    if summary.is_file():
+        s = json.loads(summary.read_text())
+        for key in ("px_per_m",):
+            if key in s:
+                return float(s[key])
+        if "px_per_cm" in s:
+            return float(s["px_per_cm"]) * 100.0
+    return None
+
+
+def _compare(out: Path, tag: str, during: list[dict], folder: Path) -> dict:
+    from dem import io as dem_io
+
+    meta = dem_io.read_state_file(out / f"settle_{tag}" / "state.npz")
+    app = meta.metadata["apparatus"]
+    plane = app["lower_depth"] + 0.5 * app["gap"]
+    state = meta.state
+    half = cmp.SHEAR_ZONE_HALF_WIDTH_D * 2.0 * float(state.discs.r.max())
+    snaps = out / f"shear_{tag}" / "snapshots"
+    with np.load(snaps / "A.npz", allow_pickle=False) as a:
+        snap_a = dict(a)
+    rows = []
+    for d in during:
+        name = photo_tag(d["x_m"])
+        with np.load(snaps / f"{name}.npz", allow_pickle=False) as s:
+            snap_x = dict(s)
+        d_sim, rot_sim = cmp.model_motion(snap_a, snap_x)
+        tr = np.atleast_1d(np.genfromtxt(out / "track" / f"tracks_{name}.csv", delimiter=",", names=True,
+                                         dtype=None, encoding="utf-8", missing_values="", filling_values=np.nan))
+        track = {"id": tr["id"], "dx_m": tr["dx_m"], "dy_m": tr["dy_m"], "dtheta_deg": tr["dtheta_deg"],
+                 "quality": tr["quality"]}
+        table = cmp.compare_photo(track, state.discs.ids, snap_a["xy_m"], d_sim, rot_sim, plane, half)
+        cmp.write_table(folder / f"compare_{name}.csv", table)
+        rows += cmp.metrics_rows(table, d["x_m"])
+    cmp.write_metrics(folder / "metrics.csv", rows)
+    return {"rows": rows}
+
+
+def _figures_and_report(case, cfg, out, phis, during, folder, vector, warnings, stages) -> dict:
+    from pipeline.figures import write_figures
+    from pipeline.report import write_case_report
+
+    main = phi_tag(phis[0])
+    shear_dirs = [out / f"shear_{phi_tag(p)}" for p in phis]
+    apparatus = case / "apparatus.csv"
+    fs = write_figures(out, settle_dir=out / f"settle_{main}", shear_dirs=shear_dirs,
+                       photo=case / cfg["photos"]["before"], particles_csv=out / "detect" / "particles.csv",
+                       compare_dir=out / "compare" if during else None,
+                       apparatus_csv=apparatus if apparatus.is_file() else None, vector=vector)
+    timings = {s.name: s.wall_time_s for s in stages}
+    path = write_case_report(out, particles_csv=out / "detect" / "particles.csv", settle_dir=out / f"settle_{main}",
+                             shear_dirs=shear_dirs, compare_dir=out / "compare" if during else None, figure_set=fs,
+                             timings=timings, extra_warnings=warnings, title=f"rodshear report: {case.name}")
+    return {"report": str(path), "figures": sorted(p.name for p in (out / "figures").glob("*.png"))}
