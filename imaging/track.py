@@ -30,7 +30,15 @@ digital image correlation of its own face, so that a link rests on the rod's loo
    jump onto a neighbour), and if it belongs to - or lies near - a patch of touching
    rods that move alike (a rigid part of the field).  Rods left over are searched again
    about their neighbours' motion; ambiguous ones are linked only where the field of
-   their neighbours tells the best peak from its rival.
+   their neighbours tells the best peak from its rival.  One place holds one rod: two
+   links landing on one place (or a link on the place of a strongly fitting ambiguous
+   rod) stand only where the field tells the true owner, else both are refused.  Rods
+   still left over (a rod may roll tens of degrees between photos in the shear zone)
+   are searched over every angle about their neighbours' motion.  A link refused only
+   by the neighbour rule stands on its own evidence where that is strong: high face
+   correlation, no refined rival near it, the marker turning as the face does, and its
+   place free (a small rod among large ones, a shear-zone rod moving unlike its
+   neighbours).
 5. **Rotation**: from the fit of the whole face (texture and marker); the end marker is
    read again in the later photo (:mod:`imaging.markers`) as an independent check
    (``dtheta_marker_deg``, the 180 deg ambiguity of a line through the centre removed).
@@ -152,6 +160,21 @@ ANCHOR_REACH_R = 6.0
 #: FIELD_DEV_RATIO times (and 2 FIELD_DEV_R radii) farther
 FIELD_DEV_R = 0.5
 FIELD_DEV_RATIO = 3.0
+#: two links whose centres in the later photo lie closer than this fraction of the sum
+#: of their radii claim one rod (touching rods are one sum apart, DEM overlaps a few
+#: per cent; a look-alike link lands within ~0.2 px of the true owner's place)
+COLLIDE_FRAC = 0.7
+#: a link refused only by the neighbour rule stands if its rotating-face ZNCC reaches
+#: STRONG_ZNCC, its residual is at most STRONG_UNIQ of the best rival's, the marker agrees
+#: (MARKER_AGREE_DEG) and no link holds its place (DEM shear cases at 40 px/cm: true
+#: links 0.96-0.97 with ratios <= 0.15; look-alikes reach 0.96 too, but with ratios
+#: 0.3-0.5, or they land on another link's rod)
+STRONG_ZNCC = 0.93
+#: a link found by the search over every angle must fit this well (more angles, more
+#: chance look-alikes; a rod partly hidden in the later photo fits at 0.77-0.84 and is
+#: off by ~0.6 px, while rods that rolled far but show their whole face reach 0.91-0.98)
+RETRY_ZNCC = 0.9
+STRONG_UNIQ = 0.2
 #: a class needs this many rods for its mean face (the non-rotating part) to be used
 NONROT_MIN_RODS = 12
 #: marker angle vs correlation angle: a difference above this is flagged [deg]
@@ -900,7 +923,9 @@ class TrackResult:
     status : ndarray of shape (N,), str
         ``ok`` or why the link was refused: ``left_view`` (the rod's face is not inside
         the later photo), ``low_correlation``, ``ambiguous`` (a second peak nearly as
-        good), ``not_converged``, ``inconsistent`` (disagrees with its neighbours).
+        good), ``not_converged``, ``inconsistent`` (disagrees with its neighbours),
+        ``collision`` (another link claims the same place in the later photo),
+        ``unsupported`` (far from every rigid patch of the field).
     zncc : ndarray of shape (N,)
         Zero-normalised correlation of the face at the refined motion (also for refused
         links, where it was measured).
@@ -911,7 +936,8 @@ class TrackResult:
         The measured motion of every rod, also where the link was refused (diagnosis only).
     r_px, size_class, pass_no : ndarray of shape (N,)
         Radius, class, and the search pass that made the link (1 = rigid motions,
-        2 = neighbours' motion, 0 = none).
+        2 = neighbours' motion, 3 = an ambiguous link confirmed by the field, 4 = the
+        search over every angle, 5 = own evidence against the neighbour rule, 0 = none).
     modes_px : ndarray of shape (K, 2)
         Rigid motions found by phase correlation [px].
     summary : dict
@@ -1305,6 +1331,67 @@ def track(before: np.ndarray, after: np.ndarray, rods: Rods | None = None, *, px
         if dev_b <= FIELD_DEV_R * r_small and dev_s >= max(FIELD_DEV_RATIO * dev_b, 2 * FIELD_DEV_R * r_small):
             status[i] = STATUS_OK
             pass_no[i] = 3
+    # one place holds one rod: a link landing on another link's rod is a look-alike (the
+    # true rod turned or moved beyond the search, e.g. one partly hidden by the plate)
+    _resolve_collisions(rods, p_fin[:, :2], status, zncc, tree, r_small, r_large)
+    # rods left over may have rolled far (shear zone: tens of degrees between photos):
+    # searched again about their neighbours' motion over every angle
+    retry = np.nonzero(np.isin(status, ("low_correlation", "not_converged", "inconsistent", "ambiguous",
+                                        "collision")))[0]
+    wins3, sel3 = {}, []
+    for i in retry:
+        nb = [j for j in tree.query_ball_point(rods.xy_px[i], NB_RADIUS_R * r_large)
+              if j != i and status[j] == STATUS_OK]
+        if len(nb) < NB_MIN:
+            continue
+        d = p_fin[nb, :2] / f
+        lo, hi = d.min(axis=0), d.max(axis=0)
+        mid = 0.5 * (lo + hi)
+        wins3[i] = [(mid[0], mid[1], 0.5 * (hi[0] - lo[0]) + half, 0.5 * (hi[1] - lo[1]) + half)]
+        sel3.append(i)
+    if sel3:
+        before_retry = status.copy()
+        keep = {i: (status[i], p_fin[i].copy(), zncc[i], uniq[i], second_d[i].copy()) for i in sel3}
+        wl = [wins3.get(i, []) for i in range(n)]
+        wide = [_angle_grid(rods.r_px[i] / f, 0.0, 180.0) if i in wins3 else angles[i] for i in range(n)]
+        run_pass(np.asarray(sel3), wl, wide, 4)
+        new_ok = [i for i in sel3 if status[i] == STATUS_OK]
+        for i in new_ok:
+            if not zncc[i] >= RETRY_ZNCC:
+                status[i] = "low_correlation"
+                continue
+            rng_ = field_range(i)
+            if rng_ is not None and not fits(p_fin[i, :2], rng_):
+                status[i] = "inconsistent"
+        # a retry that found nothing better leaves the first verdict and its scores
+        for i in sel3:
+            if status[i] != STATUS_OK and before_retry[i] in ("inconsistent", "collision"):
+                status[i], p_fin[i], zncc[i], uniq[i], second_d[i] = keep[i]
+        _resolve_collisions(rods, p_fin[:, :2], status, zncc, tree, r_small, r_large)
+    # a link refused only by the neighbour rule stands on its own evidence when that is
+    # strong and unambiguous: the face fits well, no refined rival comes near, the marker
+    # read again in the later photo turns as the face does, and no other link holds the
+    # place (a rod moving unlike its neighbours: the shear zone, a small rod among large)
+    strong = np.nonzero((status == "inconsistent") & (zncc >= STRONG_ZNCC) & (uniq <= STRONG_UNIQ)
+                        & np.isfinite(rods.marker_deg))[0]
+    if len(strong):
+        xy_s = rods.xy_px[strong] + p_fin[strong, :2]
+        mk = _read_markers(g1, xy_s, rods.r_px[strong])
+        th_s = np.degrees(p_fin[strong, 2])
+        dm = _wrap_deg(mk - rods.marker_deg[strong])
+        dm = np.where(np.abs(_wrap_deg(dm + 180.0 - th_s)) < np.abs(_wrap_deg(dm - th_s)), _wrap_deg(dm + 180.0), dm)
+        lo_c = (cands.min(axis=0) - HULL_MARGIN_R * rc_small) * f
+        hi_c = (cands.max(axis=0) + HULL_MARGIN_R * rc_small) * f
+        for k in np.argsort(-zncc[strong]):
+            i = strong[k]
+            if not abs(float(_wrap_deg(dm[k] - th_s[k]))) <= MARKER_AGREE_DEG:
+                continue
+            if not (np.all(p_fin[i, :2] >= lo_c) and np.all(p_fin[i, :2] <= hi_c)):
+                continue
+            if _overlaps(rods, p_fin[:, :2], status == STATUS_OK, i):
+                continue
+            status[i] = STATUS_OK
+            pass_no[i] = 5
     if anchored.any():
         reach = cKDTree(rods.xy_px[anchored])
         dist, _ = reach.query(rods.xy_px)
@@ -1344,7 +1431,7 @@ def track(before: np.ndarray, after: np.ndarray, rods: Rods | None = None, *, px
     quality = np.clip(zncc * (1.0 - np.clip(np.nan_to_num(uniq, nan=1.0), 0.0, 1.0)), 0.0, 1.0)
     quality = np.where(np.isfinite(quality), quality, 0.0)
     counts = {s: int(np.sum(status == s)) for s in ("ok", "left_view", "low_correlation", "ambiguous",
-                                                     "not_converged", "inconsistent", "unsupported")}
+                                                     "not_converged", "inconsistent", "collision", "unsupported")}
     t_end = time.perf_counter()
     summary = {
         "n_rods": n,
@@ -1396,6 +1483,81 @@ def _anchor_links(rods: Rods, d_px: np.ndarray, linked: np.ndarray, r_small: flo
     size = np.bincount(lab, minlength=n)
     out[idx] = size[lab[idx]] >= min_rods
     return out
+
+
+def _overlaps(rods: Rods, d_px: np.ndarray, linked: np.ndarray, i: int) -> bool:
+    """True if rod ``i``'s place in the later photo overlaps that of a linked rod."""
+    xy1 = rods.xy_px + d_px
+    near = np.nonzero(linked & (np.hypot(*(xy1 - xy1[i]).T) < COLLIDE_FRAC * (rods.r_px + rods.r_px[i])))[0]
+    return bool(np.any(near != i))
+
+
+def _resolve_collisions(rods: Rods, d_px: np.ndarray, status: np.ndarray, zncc: np.ndarray, tree,
+                        r_small: float, r_large: float) -> None:
+    """Links whose rods would overlap in the later photo: keep the one the field confirms.
+
+    Of two links landing on one place (centres closer than COLLIDE_FRAC of the sum of the
+    radii; touching rods are a sum apart), the one within FIELD_DEV_R small radii of the
+    field interpolated from its touching linked neighbours stays if the other lies
+    FIELD_DEV_RATIO times (and 2 FIELD_DEV_R radii) farther from its own; otherwise both
+    are refused (status ``collision``).  An ambiguous rod fitting at STRONG_ZNCC on a
+    linked rod's place refuses that link unless the field confirms the link likewise.
+    ``status`` is changed in place.
+    """
+    ok = status == STATUS_OK
+    idx = np.nonzero(ok)[0]
+    if len(idx) < 1:
+        return
+    xy1 = rods.xy_px[idx] + d_px[idx]
+    pairs = cKDTree(xy1).query_pairs(COLLIDE_FRAC * 2 * r_large, output_type="ndarray") if len(idx) > 1 else []
+    bad = []
+    for a, b in pairs:
+        i, k = idx[a], idx[b]
+        if math.dist(xy1[a], xy1[b]) < COLLIDE_FRAC * (rods.r_px[i] + rods.r_px[k]):
+            bad.append((i, k))
+    # an ambiguous rod whose face fits strongly at a linked rod's place claims it too: it
+    # may be the true owner, refused only for a look-alike rival, and the link the intruder
+    # (refused rods of other kinds already failed a test of their own place)
+    claim = np.nonzero((status == "ambiguous") & (zncc >= STRONG_ZNCC) & np.all(np.isfinite(d_px), axis=1))[0]
+    claims = []
+    if len(claim):
+        xy_c = rods.xy_px[claim] + d_px[claim]
+        for a, near in enumerate(cKDTree(xy1).query_ball_point(xy_c, COLLIDE_FRAC * 2 * r_large)):
+            k = claim[a]
+            for b in near:
+                i = idx[b]
+                if math.dist(xy_c[a], xy1[b]) < COLLIDE_FRAC * (rods.r_px[i] + rods.r_px[k]):
+                    claims.append((i, k))
+    if not bad and not claims:
+        return
+    involved = {i for pr in bad + claims for i in pr}
+
+    def dev(i):
+        nb = [j for j in tree.query_ball_point(rods.xy_px[i], ANCHOR_CONTACT * (rods.r_px[i] + r_large))
+              if j != i and ok[j] and j not in involved
+              and math.dist(rods.xy_px[i], rods.xy_px[j]) <= ANCHOR_CONTACT * (rods.r_px[i] + rods.r_px[j])]
+        if not nb:
+            return math.inf
+        wgt = 1.0 / np.hypot(*(rods.xy_px[nb] - rods.xy_px[i]).T)
+        d_int = (wgt[:, None] * d_px[nb]).sum(axis=0) / wgt.sum()
+        return math.hypot(*(d_px[i] - d_int))
+
+    def clearly(da, db):
+        return da <= FIELD_DEV_R * r_small and db >= max(FIELD_DEV_RATIO * da, 2 * FIELD_DEV_R * r_small)
+
+    refuse, keep = set(), set()
+    for i, k in bad:
+        di, dk = dev(i), dev(k)
+        for a, da, db in ((i, di, dk), (k, dk, di)):
+            if clearly(da, db):
+                keep.add(a)
+        refuse.update((i, k))
+    for i, k in claims:
+        # the link stays only where the field confirms it against the claim
+        if not clearly(dev(i), dev(k)):
+            refuse.add(i)
+    for i in refuse - keep:
+        status[i] = "collision"
 
 
 def _disc_outside(rods: Rods, i: int, p: np.ndarray, h: int, w: int) -> bool:

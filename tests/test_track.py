@@ -264,3 +264,57 @@ def test_one_centimetre_shift_makes_no_wrong_link():
     m = evaluate(pair, res)
     assert m["n_wrong"] == 0
     assert m["recall"] >= 0.97
+
+
+# --- a DEM direct shear test: non-affine motion, rolling rods, rods dropping at the ends --
+def _read_table(path):
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+@pytest.fixture(scope="module")
+def dem_case(tmp_path_factory):
+    from imaging.io import read_image
+    from pipeline.make_samples import make_case
+
+    d = tmp_path_factory.mktemp("dem_case")
+    make_case(d, seed=11, px_per_cm=40.0, x_max=0.004, height_m=0.05, width_m=0.10, lower_depth_m=0.025,
+              photo_x=(0.002, 0.004), phis=(16,))
+    t0 = _read_table(d / "truth" / "before.csv")
+    rods = Rods(xy_px=np.column_stack([t0["x_px"], t0["y_px"]]), r_px=t0["r_px"], marker_deg=t0["marker_deg"],
+                size_class=t0["size_class"].astype(int), px_per_m=4000.0)
+    names = ("x020", "x040")
+    res = track_series(read_image(d / "before.jpg"), [read_image(d / f"{k}.jpg") for k in names], rods,
+                       shift_priors_px=[(8.0, 0.0), (16.0, 0.0)])
+    truth = []
+    for k in names:
+        t1 = _read_table(d / "truth" / f"{k}.csv")
+        mo = _read_table(d / "truth" / f"{k}_motion.csv")
+        truth.append((np.column_stack([t1["x_px"] - t0["x_px"], t1["y_px"] - t0["y_px"]]), mo["dtheta_deg"]))
+    return rods, res, truth
+
+
+def test_dem_shear_links_rods_moving_unlike_their_neighbours(dem_case):
+    from scipy.spatial import cKDTree
+
+    rods, results, truth = dem_case
+    pairs = cKDTree(rods.xy_px).query_pairs(1.3 * 2 * rods.r_px.max(), output_type="ndarray")
+    for res, (d_true, th_true) in zip(results, truth):
+        ok = res.linked
+        err = np.hypot(*(res.d_px - d_true).T)
+        err_deg = np.abs(180.0 - np.mod(180.0 - (res.dtheta_deg - th_true), 360.0))
+        # a wrong link (a look-alike, a jump onto a neighbour) is worse than a missing one
+        assert not np.any(ok & ((err > 1.0) | (err_deg > 5.0))), "a wrong link"
+        assert ok.mean() >= 0.98
+        assert np.sqrt(np.mean(err[ok] ** 2)) <= 0.10
+        assert np.sqrt(np.mean(err_deg[ok] ** 2)) <= 1.0
+        # rods whose true motion differs by more than half a small radius from that of a
+        # touching neighbour (the shear zone, a small rod among large ones, rods dropping
+        # at the ends of the shear plane) are linked like the rest
+        i, j = pairs.T
+        touch = np.hypot(*(rods.xy_px[i] - rods.xy_px[j]).T) <= 1.3 * (rods.r_px[i] + rods.r_px[j])
+        unlike = touch & (np.hypot(*(d_true[i] - d_true[j]).T) > 0.5 * rods.r_px.min())
+        odd = np.unique(np.concatenate([i[unlike], j[unlike]]))
+        assert len(odd) >= 10
+        assert ok[odd].mean() >= 0.95
