@@ -117,14 +117,19 @@ def make_case(out: Path, seed: int, px_per_cm: float = 40.0, x_max: float = 0.01
         rr.write_truth(out / "truth" / f"{name}.csv")
         return rr
 
-    plate_half = 0.5 * app.plate_thickness
-    photo("before", xy0, marker0, 0.0, float(plate0[1] - plate_half))
+    def plate_bottom(pose) -> float:
+        # The renderer draws the plate level; the model's plate tilts slightly. Draw it at the
+        # highest point of its underside so that it never hides a rod the model has under it.
+        c, s_ = math.cos(pose[2]), abs(math.sin(pose[2]))
+        return float(pose[1] - 0.5 * app.plate_thickness * c + 0.5 * app.plate_width * s_)
+
+    photo("before", xy0, marker0, 0.0, plate_bottom(plate0))
     for x in photo_x:
         s = snaps[x]
         xy = s["xy_m"] + rng.normal(0.0, NOISE_POSITION_M, s["xy_m"].shape)
         rot = np.degrees(s["theta_rad"] - th0) + rng.normal(0.0, NOISE_ROTATION_DEG, len(th0))
         name = f"x{round(x * 1e4):03d}"
-        photo(name, xy, np.mod(marker0 + rot, 360.0), s["x_m"], float(s["plate"][1] - plate_half))
+        photo(name, xy, np.mod(marker0 + rot, 360.0), s["x_m"], plate_bottom(s["plate"]))
         truth = np.column_stack([np.arange(len(th0)), xy0, xy - xy0, rot])
         np.savetxt(out / "truth" / f"{name}_motion.csv", truth, delimiter=",", comments="", fmt="%.9g",
                    header="id,x0_m,y0_m,dx_m,dy_m,dtheta_deg")

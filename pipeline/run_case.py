@@ -80,6 +80,19 @@ def load_case(case_dir, overrides=None) -> tuple[dict, Path]:
     return cfg, case
 
 
+def check_photo_sizes(before: Path, during: list[Path]) -> None:
+    """All photos of a case must come from one camera set-up: same pixel size (checked first,
+    before any stage runs)."""
+    from imaging.io import read_image
+
+    shape = read_image(before).shape[:2]
+    for p in during:
+        other = read_image(p).shape[:2]
+        if other != shape:
+            raise ImagingError(f"photo {p.name} is {other[1]}x{other[0]} px but the photo before shearing "
+                               f"{before.name} is {shape[1]}x{shape[0]} px; use photos from the same camera set-up")
+
+
 def _shear_config(cfg: dict) -> dict:
     """The shear stage's config: snapshots at every photo's displacement as well."""
     out = json.loads(json.dumps(cfg))
@@ -119,6 +132,7 @@ def run_case(case_dir, out_dir, overrides=None, force: bool = False, vector: boo
     warnings: list[str] = []
     photo_before = case / cfg["photos"]["before"]
     during = sorted(cfg["photos"]["during"], key=lambda p: p["x_m"])
+    check_photo_sizes(photo_before, [case / p["file"] for p in during])
 
     # ---- detection
     img_cfg = {"imaging": cfg["imaging"], "width_m": cfg["apparatus"]["width_m"]}

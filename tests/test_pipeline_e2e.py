@@ -1,0 +1,145 @@
+"""End to end: a small generated case through `rodshear run` (issue 6).
+
+The case is a "laboratory" test made by pipeline.make_samples with constants that are not
+the model's; the tracked motions are checked against the renderer's ground truth.
+"""
+
+from __future__ import annotations
+
+import html.parser
+import json
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from pipeline.cli import main
+from pipeline.make_samples import make_case
+
+PHOTO_X = (0.002, 0.004)
+
+
+@pytest.fixture(scope="module")
+def case(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("case")
+    make_case(folder, seed=11, px_per_cm=40.0, x_max=0.004, height_m=0.05, width_m=0.10, lower_depth_m=0.025,
+              photo_x=PHOTO_X, phis=(16,))
+    return folder
+
+
+@pytest.fixture(scope="module")
+def ran(case, tmp_path_factory):
+    out = tmp_path_factory.mktemp("out")
+    code = main(["run", str(case), "-o", str(out), "--quiet", "--set", "test.rate_m_per_s=0.02"])
+    assert code == 0
+    return out
+
+
+def _csv(path):
+    return np.atleast_1d(np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding="utf-8",
+                                       missing_values="", filling_values=np.nan))
+
+
+def test_tracks_match_the_renderer_truth(case, ran):
+    det = _csv(ran / "detect" / "particles.csv")
+    truth0 = _csv(case / "truth" / "before.csv")
+    dist, idx = cKDTree(np.column_stack([truth0["x_px"], truth0["y_px"]])).query(
+        np.column_stack([det["x_px"], det["y_px"]]))
+    assert len(det) == len(truth0) and dist.max() < 1.0            # every rod detected, once
+    truth_of = dict(zip(det["id"].astype(int), idx))
+    for x in PHOTO_X:
+        tag = f"x{round(x * 1e4):03d}"
+        tr = _csv(ran / "track" / f"tracks_{tag}.csv")
+        truth1 = _csv(case / "truth" / f"{tag}.csv")
+        motion = _csv(case / "truth" / f"{tag}_motion.csv")
+        linked = np.isfinite(tr["dx_px"])
+        assert linked.mean() >= 0.98   # DEM shear photos: 0.978-1.000 measured (README, tracking)
+        rows = np.array([truth_of[int(i)] for i in tr["id"][linked]])
+        ddx = tr["dx_px"][linked] - (truth1["x_px"][rows] - truth0["x_px"][rows])
+        ddy = tr["dy_px"][linked] - (truth1["y_px"][rows] - truth0["y_px"][rows])
+        err = np.hypot(ddx, ddy)
+        assert err.max() < 1.0                                      # no wrong link
+        assert np.sqrt(np.mean(err**2)) <= 0.10                     # the tracking target at 30 px/cm
+        drot = tr["dtheta_deg"][linked] - motion["dtheta_deg"][rows]
+        drot = (drot + 180.0) % 360.0 - 180.0
+        assert np.abs(drot).max() < 5.0
+        assert np.sqrt(np.mean(drot**2)) <= 1.0
+
+
+class _Names(html.parser.HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.text = []
+        self.imgs = 0
+
+    def handle_data(self, data):
+        self.text.append(data)
+
+    def handle_starttag(self, tag, attrs):
+        if tag == "img":
+            self.imgs += 1
+
+
+def test_figures_report_and_comparison(ran):
+    figs = sorted((ran / "figures").glob("*.png"))
+    names = {p.name for p in figs}
+    expected = {"fig03_initial.png", "fig06_ratio_dilatancy.png", "fig07_true_ratio.png", "fig08_ratio_vs_dydx.png",
+                "fig09_true_ratio_vs_dydx.png", "fig10_friction_effect.png", "fig11_corrected_vs_true.png",
+                "fig12_fabric.png", "fig13_micro.png"}
+    expected |= {f"fig04_displacement_x{round(x * 1e4):03d}.png" for x in PHOTO_X}
+    expected |= {f"fig05_rotation_x{round(x * 1e4):03d}.png" for x in PHOTO_X}
+    assert expected <= names
+    for p in figs:
+        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+        assert img is not None and img.std() > 5.0, f"{p.name} looks blank"
+    page = (ran / "report.html").read_text(encoding="utf-8")
+    parser = _Names()
+    parser.feed(page)
+    text = " ".join(parser.text)
+    for name in expected:
+        assert name in text, f"report does not name {name}"
+    assert parser.imgs >= len(expected)
+    metrics = _csv(ran / "compare" / "metrics.csv")
+    assert set(metrics["region"]) == {"all", "lower", "shear", "upper"}
+    allrows = metrics[metrics["region"] == "all"]
+    n_rods = len(_csv(ran / "detect" / "particles.csv"))
+    assert np.all(allrows["n"] >= 0.99 * n_rods)        # every linked rod is compared
+    # both fields are dominated by the lower half following the box: they correlate
+    assert np.all(allrows["correlation"] > 0.5)
+
+
+def test_second_run_skips_every_stage(case, ran, capsys):
+    code = main(["run", str(case), "-o", str(ran), "--quiet", "--set", "test.rate_m_per_s=0.02"])
+    assert code == 0
+    run = json.loads((ran / "run.json").read_text())
+    assert run["stages"] and all(s["status"] == "skipped" for s in run["stages"])
+
+
+@pytest.mark.parametrize("problem, fragment", [
+    ("no_folder", "case folder not found"),
+    ("no_toml", "has no case.toml"),
+    ("no_photo", "names no photo"),
+    ("missing_photo", "not found"),
+    ("outside", "outside the case folder"),
+    ("sizes", "same camera set-up"),
+])
+def test_bad_case_folders(tmp_path, capsys, problem, fragment):
+    folder = tmp_path / "case"
+    if problem != "no_folder":
+        folder.mkdir()
+    if problem == "no_photo":
+        (folder / "case.toml").write_text("[imaging]\npx_per_cm = 40\n")
+    elif problem == "missing_photo":
+        (folder / "case.toml").write_text('[photos]\nbefore = "before.jpg"\n')
+    elif problem == "outside":
+        (tmp_path / "elsewhere.png").write_bytes(b"")
+        (folder / "case.toml").write_text('[photos]\nbefore = "../elsewhere.png"\n')
+    elif problem == "sizes":
+        cv2.imwrite(str(folder / "before.png"), np.full((60, 80, 3), 128, np.uint8))
+        cv2.imwrite(str(folder / "x040.png"), np.full((60, 90, 3), 128, np.uint8))
+        (folder / "case.toml").write_text('[photos]\nbefore = "before.png"\n[[photos.during]]\n'
+                                          'file = "x040.png"\nx_m = 0.004\n')
+    code = main(["run", str(folder), "-o", str(tmp_path / "out"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and fragment in err and len(err.strip().splitlines()) == 1
