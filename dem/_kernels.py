@@ -6,8 +6,11 @@ and documents. Internal particle order is the cell order of the last list rebuil
 Array layouts (internal, N discs, P candidate pairs, W disc-feature candidates)
 -----------------------------------------------------------------------------
 * ``PS (N, 8)``: x, y, vx, vy, omega, r, theta, 1/m   (1/m = 0 for fixed discs)
-* ``FA (N, 9)``: force x, y, torque; their dashpot parts x, y, torque; their tangential-spring
-  parts x, y, torque (accumulators)
+* ``FA (N, 8)``: force x, y, torque; their dashpot parts x, y, torque; their tangential-spring
+  parts x, y (accumulators, 64 bytes per disc like PS). The spring torque needs no column:
+  the torque of a contact is purely tangential, so spring torque = torque - dashpot torque
+* ghost buffers ``G (T, N, 8)``: FA-like forces a thread leaves for discs of later chunks,
+  ``GR (T, 2)`` the disc range each one holds
 * ``invI (N,)``: 1 / moment of inertia (0 for fixed discs)
 * pair list, CSR by row i, only j > i: ``nstart (N+1)``, ``nj (P)`` int32, ``H (P, 2)``
   = tangential displacement s (m, along t = perp(n)), reference overlap delta0 (m)
@@ -38,17 +41,29 @@ import numba
 import numpy as np
 from numba import njit, prange
 
+from dem import config
+
 if "NUMBA_THREADING_LAYER" not in os.environ:
     # OpenMP is steady on this kind of short fork/join loop; TBB degraded in our measurements.
     numba.config.THREADING_LAYER = "omp"
+# read by libgomp when numba first starts its threads (after this import)
+os.environ.setdefault("GOMP_SPINCOUNT", str(config.OMP_SPIN_COUNT))
 
 NACC = 8
+#: columns of the disc force accumulator FA (and of the ghost buffers G)
+NFA = 8
+#: columns of the disc-wall history array WH
+NWH = 4
+#: LLVM fast-math flags of the pair kernel: fused multiply-add ("contract", ~1.25x; results
+#: change at round-off, ~1e-16 relative per operation) and signed-zero freedom ("nsz").
+#: Never "nnan"/"ninf": blow-up detection relies on NaN comparing false.
+FASTMATH = {"nsz", "contract"}
 
 
 # --------------------------------------------------------------------------------------
 # Contact law (one contact, scalars)
 # --------------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath=FASTMATH)
 def contact_law(delta_el, vn, vt, s_old, kn, ks, eta_n, eta_s, mu, fric_elastic, dash_off, limit, dt):
     """Normal and tangential force of one touching contact (LAMMPS hooke + linear_history).
 
@@ -170,7 +185,7 @@ def wall_geometry(kind, px, py, r, x0, y0, x1, y1, x2, y2, hp, hn):
 # --------------------------------------------------------------------------------------
 # Rows: wall contacts of disc i, its pairs (i, j > i), optionally its integration
 # --------------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _walls(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC):
     """Disc-wall contact forces of discs lo:hi, added to FA and the body buffers BF[tid].
 
@@ -202,7 +217,6 @@ def _walls(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, AC
         tdi = 0.0
         fsxi = 0.0
         fsyi = 0.0
-        tsi = 0.0
         # pass 1: which features own a contact now
         for q in range(q0, q1):
             b = WI[q, 1]
@@ -269,7 +283,6 @@ def _walls(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, AC
             fsy = fsp * nx
             fsxi += fsx
             fsyi += fsy
-            tsi -= arm * fsp
             rx = cx - bx
             ry = cy - by
             BF[tid, b, 0] -= fx
@@ -291,13 +304,36 @@ def _walls(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, AC
         FA[i, 5] += tdi
         FA[i, 6] += fsxi
         FA[i, 7] += fsyi
-        FA[i, 8] += tsi
     ACC[tid, 2] += dfr
     ACC[tid, 4] += nwall
 
 
-@njit(cache=True)
-def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H, LAW, FLG, ACC):
+@njit("float64(float64, float64)", cache=True)
+def _dist2(dx, dy):
+    """dx^2 + dy^2 without fused multiply-add, even inside a fast-math kernel.
+
+    Compiled eagerly with its own (default) flags: a lazily compiled helper would take
+    the fast-math flags of the kernel that first calls it.
+
+    Overlaps must round exactly as in :func:`contact_list` and in plain NumPy: a
+    reference overlap delta0 taken from them must cancel the overlap to the last bit,
+    or a "force-free" contact pushes.
+    """
+    return dx * dx + dy * dy
+
+
+_U1 = np.uint64(1)
+_U2 = np.uint64(2)
+_U3 = np.uint64(3)
+_U4 = np.uint64(4)
+_U5 = np.uint64(5)
+_U6 = np.uint64(6)
+_U7 = np.uint64(7)
+_U8 = np.uint64(8)
+
+
+@njit(cache=True, error_model="numpy", fastmath=FASTMATH)
+def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, LAW, FLG, ACC):
     """Pair forces of rows lo:hi; discs i >= fuse_from are integrated right after their row.
 
     Fusing is exact: row i holds only pairs j > i, so once row i is done all forces on
@@ -305,7 +341,13 @@ def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H
     i; those "halo" discs (lo <= i < fuse_from) are integrated after the barrier by
     :func:`_integrate_rows`. Forces on discs j >= hi go to the ghost buffer G[tid].
     Returns the largest ghost index (-1 if none).
+
+    The hot loop indexes flat views with unsigned integers: a signed index costs a
+    negative-index fix-up and a run-time row stride costs a multiply on every access.
     """
+    PS = PS2.reshape(PS2.size)
+    FA = FA2.reshape(FA2.size)
+    H = H2.reshape(H2.size)
     kn = LAW[0, 0]
     ks = LAW[0, 1]
     eta_n = LAW[0, 2]
@@ -314,6 +356,7 @@ def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H
     fric_el = FLG[0]
     dash_off = FLG[1]
     limit = FLG[2]
+    hks = 0.5 * ks
     gmax = -1
     ncont = 0
     dfr = 0.0
@@ -321,13 +364,16 @@ def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H
     etan = 0.0
     md2 = ACC[tid, 5]
     sp2 = ACC[tid, 6]
+    uhi = np.uint64(hi)
     for i in range(lo, hi):
-        px = PS[i, 0]
-        py = PS[i, 1]
-        vx = PS[i, 2]
-        vy = PS[i, 3]
-        w = PS[i, 4]
-        r = PS[i, 5]
+        iu = np.uint64(i)
+        i8 = iu * _U8
+        px = PS[i8]
+        py = PS[i8 + _U1]
+        vx = PS[i8 + _U2]
+        vy = PS[i8 + _U3]
+        w = PS[i8 + _U4]
+        r = PS[i8 + _U5]
         fxi = 0.0
         fyi = 0.0
         ti = 0.0
@@ -336,30 +382,37 @@ def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H
         tdi = 0.0
         fsxi = 0.0
         fsyi = 0.0
-        tsi = 0.0
-        # ---- pairs
-        for p in range(nstart[i], nstart[i + 1]):
-            j = nj[p]
-            dx = px - PS[j, 0]
-            dy = py - PS[j, 1]
-            rj = PS[j, 5]
+        p0 = np.uint64(nstart[iu])
+        p1 = np.uint64(nstart[iu + _U1])
+        p = p0
+        while p < p1:
+            ju = np.uint64(nj[p])
+            j8 = ju * _U8
+            p2 = p * _U2
+            dx = px - PS[j8]
+            dy = py - PS[j8 + _U1]
+            rj = PS[j8 + _U5]
             rs = r + rj
-            rsq = dx * dx + dy * dy
+            rsq = _dist2(dx, dy)
             if rsq >= rs * rs:
-                if H[p, 0] != 0.0:
-                    dfr += 0.5 * ks * H[p, 0] * H[p, 0]
-                    H[p, 0] = 0.0
-                if H[p, 1] != 0.0:
-                    H[p, 1] = 0.0
+                s_old = H[p2]
+                if s_old != 0.0:
+                    dfr += hks * s_old * s_old
+                    H[p2] = 0.0
+                if H[p2 + _U1] != 0.0:
+                    H[p2 + _U1] = 0.0
+                p += _U1
                 continue
             d = np.sqrt(rsq)
             delta = rs - d
-            d0 = H[p, 1]
+            d0 = H[p2 + _U1]
             if delta <= d0:
-                H[p, 1] = delta
-                if H[p, 0] != 0.0:
-                    dfr += 0.5 * ks * H[p, 0] * H[p, 0]
-                    H[p, 0] = 0.0
+                H[p2 + _U1] = delta
+                s_old = H[p2]
+                if s_old != 0.0:
+                    dfr += hks * s_old * s_old
+                    H[p2] = 0.0
+                p += _U1
                 continue
             if d > 0.0:
                 inv = 1.0 / d
@@ -368,13 +421,13 @@ def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H
             else:
                 nx = 0.0
                 ny = 1.0
-            vrx = vx - PS[j, 2]
-            vry = vy - PS[j, 3]
+            vrx = vx - PS[j8 + _U2]
+            vry = vy - PS[j8 + _U3]
             vn = vrx * nx + vry * ny
-            vt = -vrx * ny + vry * nx - (r * w + rj * PS[j, 4])
-            fn, fdn, ft, fdt, s_new, dfric = contact_law(delta - d0, vn, vt, H[p, 0], kn, ks, eta_n, eta_s, mu,
+            vt = -vrx * ny + vry * nx - (r * w + rj * PS[j8 + _U4])
+            fn, fdn, ft, fdt, s_new, dfric = contact_law(delta - d0, vn, vt, H[p2], kn, ks, eta_n, eta_s, mu,
                                                          fric_el, dash_off, limit, dt)
-            H[p, 0] = s_new
+            H[p2] = s_new
             dfr += dfric
             ncont += 1
             fx = fn * nx - ft * ny
@@ -394,18 +447,17 @@ def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H
             fsy = fsp * nx
             fsxi += fsx
             fsyi += fsy
-            tsi -= armi * fsp
-            if j < hi:
-                FA[j, 0] -= fx
-                FA[j, 1] -= fy
-                FA[j, 2] -= armj * ft
-                FA[j, 3] -= fdx
-                FA[j, 4] -= fdy
-                FA[j, 5] -= armj * fdt
-                FA[j, 6] -= fsx
-                FA[j, 7] -= fsy
-                FA[j, 8] -= armj * fsp
+            if ju < uhi:
+                FA[j8] -= fx
+                FA[j8 + _U1] -= fy
+                FA[j8 + _U2] -= armj * ft
+                FA[j8 + _U3] -= fdx
+                FA[j8 + _U4] -= fdy
+                FA[j8 + _U5] -= armj * fdt
+                FA[j8 + _U6] -= fsx
+                FA[j8 + _U7] -= fsy
             else:
+                j = nj[p]
                 G[tid, j, 0] -= fx
                 G[tid, j, 1] -= fy
                 G[tid, j, 2] -= armj * ft
@@ -414,25 +466,25 @@ def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H
                 G[tid, j, 5] -= armj * fdt
                 G[tid, j, 6] -= fsx
                 G[tid, j, 7] -= fsy
-                G[tid, j, 8] -= armj * fsp
                 if j > gmax:
                     gmax = j
+            p += _U1
         if i >= fuse_from:
             # ---- symplectic Euler of disc i (velocity, then position)
-            fxi += FA[i, 0]
-            fyi += FA[i, 1]
-            ti += FA[i, 2]
-            fdxi += FA[i, 3]
-            fdyi += FA[i, 4]
-            tdi += FA[i, 5]
-            fsxi += FA[i, 6]
-            fsyi += FA[i, 7]
-            tsi += FA[i, 8]
-            im = PS[i, 7]
+            fxi += FA[i8]
+            fyi += FA[i8 + _U1]
+            ti += FA[i8 + _U2]
+            fdxi += FA[i8 + _U3]
+            fdyi += FA[i8 + _U4]
+            tdi += FA[i8 + _U5]
+            fsxi += FA[i8 + _U6]
+            fsyi += FA[i8 + _U7]
+            tsi = ti - tdi
+            im = PS[i8 + _U7]
             if im > 0.0:
                 vx1 = vx + dt * (fxi * im + gx)
                 vy1 = vy + dt * (fyi * im + gy)
-                w1 = w + dt * ti * invI[i]
+                w1 = w + dt * ti * invI[iu]
             else:
                 vx1 = 0.0
                 vy1 = 0.0
@@ -441,25 +493,24 @@ def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H
             # changes the kinetic energy, so the viscous term has no O(dt) bias
             dvis -= fdxi * (vx + vx1) + fdyi * (vy + vy1) + tdi * (w + w1)
             etan -= fsxi * (vx + vx1) + fsyi * (vy + vy1) + tsi * (w + w1)
-            PS[i, 2] = vx1
-            PS[i, 3] = vy1
-            PS[i, 4] = w1
+            PS[i8 + _U2] = vx1
+            PS[i8 + _U3] = vy1
+            PS[i8 + _U4] = w1
             x = px + dt * vx1
             y = py + dt * vy1
-            PS[i, 0] = x
-            PS[i, 1] = y
-            PS[i, 6] += dt * w1
-            FA[i, 0] = 0.0
-            FA[i, 1] = 0.0
-            FA[i, 2] = 0.0
-            FA[i, 3] = 0.0
-            FA[i, 4] = 0.0
-            FA[i, 5] = 0.0
-            FA[i, 6] = 0.0
-            FA[i, 7] = 0.0
-            FA[i, 8] = 0.0
-            ddx = x - XR[i, 0]
-            ddy = y - XR[i, 1]
+            PS[i8] = x
+            PS[i8 + _U1] = y
+            PS[i8 + _U6] += dt * w1
+            FA[i8] = 0.0
+            FA[i8 + _U1] = 0.0
+            FA[i8 + _U2] = 0.0
+            FA[i8 + _U3] = 0.0
+            FA[i8 + _U4] = 0.0
+            FA[i8 + _U5] = 0.0
+            FA[i8 + _U6] = 0.0
+            FA[i8 + _U7] = 0.0
+            ddx = x - XR[iu, 0]
+            ddy = y - XR[iu, 1]
             dd = ddx * ddx + ddy * ddy
             if dd > md2:
                 md2 = dd
@@ -467,15 +518,14 @@ def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H
             if not (sp <= sp2):
                 sp2 = sp
         else:
-            FA[i, 0] += fxi
-            FA[i, 1] += fyi
-            FA[i, 2] += ti
-            FA[i, 3] += fdxi
-            FA[i, 4] += fdyi
-            FA[i, 5] += tdi
-            FA[i, 6] += fsxi
-            FA[i, 7] += fsyi
-            FA[i, 8] += tsi
+            FA[i8] += fxi
+            FA[i8 + _U1] += fyi
+            FA[i8 + _U2] += ti
+            FA[i8 + _U3] += fdxi
+            FA[i8 + _U4] += fdyi
+            FA[i8 + _U5] += tdi
+            FA[i8 + _U6] += fsxi
+            FA[i8 + _U7] += fsyi
     ACC[tid, 1] += 0.5 * dt * dvis
     ACC[tid, 7] += 0.5 * dt * etan
     ACC[tid, 2] += dfr
@@ -485,7 +535,7 @@ def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H
     return gmax
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _integrate_rows(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC):
     """Symplectic Euler of discs lo:hi after adding the ghost forces other threads left for them."""
     T = GR.shape[0]
@@ -496,7 +546,7 @@ def _integrate_rows(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC):
     for i in range(lo, hi):
         for u in range(T):
             if u != tid and GR[u, 0] <= i and i <= GR[u, 1]:
-                for k in range(9):
+                for k in range(NFA):
                     FA[i, k] += G[u, i, k]
                     G[u, i, k] = 0.0
         vx = PS[i, 2]
@@ -512,7 +562,7 @@ def _integrate_rows(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC):
             vy1 = 0.0
             w1 = 0.0
         dvis -= FA[i, 3] * (vx + vx1) + FA[i, 4] * (vy + vy1) + FA[i, 5] * (w + w1)
-        etan -= FA[i, 6] * (vx + vx1) + FA[i, 7] * (vy + vy1) + FA[i, 8] * (w + w1)
+        etan -= FA[i, 6] * (vx + vx1) + FA[i, 7] * (vy + vy1) + (FA[i, 2] - FA[i, 5]) * (w + w1)
         PS[i, 2] = vx1
         PS[i, 3] = vy1
         PS[i, 4] = w1
@@ -521,7 +571,7 @@ def _integrate_rows(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC):
         PS[i, 0] = x
         PS[i, 1] = y
         PS[i, 6] += dt * w1
-        for k in range(9):
+        for k in range(NFA):
             FA[i, k] = 0.0
         ddx = x - XR[i, 0]
         ddy = y - XR[i, 1]
@@ -549,7 +599,7 @@ def update_world_vertices(BP, BI, VL, VW):
             VW[k, 1] = BP[b, 1] + s * VL[k, 0] + c * VL[k, 1]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC):
     """Move prescribed bodies, integrate free ones; returns the max vertex displacement since rebuild."""
     nb = BP.shape[0]
@@ -630,7 +680,7 @@ def _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC):
 # --------------------------------------------------------------------------------------
 # Step loops
 # --------------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, ws, WI, WH,
                BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC):
     """Run up to nsteps fused steps on one thread.
@@ -653,7 +703,7 @@ def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H,
     return nsteps, 0
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def run_parallel(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, ws, WI, WH,
                  BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks, fuse, GR):
     """Like :func:`run_serial` on T = len(chunks) - 1 threads.
@@ -661,8 +711,8 @@ def run_parallel(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, 
     Thread t owns rows chunks[t]:chunks[t+1] and integrates each of its discs right
     after its row, except the halo discs chunks[t]:fuse[t] that rows of earlier chunks
     reach; forces on discs beyond its rows go to its ghost buffer G[t] (range GR[t]).
-    After the barrier each thread adds the ghost forces to its halo discs and integrates
-    them.
+    After the barrier the calling thread adds the ghost forces to the halo discs and
+    integrates them: one parallel region per step.
     """
     T = chunks.shape[0] - 1
     for step in range(nsteps):
@@ -676,7 +726,9 @@ def run_parallel(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, 
                       FLG, ACC)
             GR[t, 0] = chunks[t + 1]
             GR[t, 1] = g
-        for t in prange(T):
+        # the halo discs are a few per cent of the work: integrating them here costs less
+        # than a second fork/join per step
+        for t in range(T):
             _integrate_rows(chunks[t], fuse[t], t, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC)
         bd = _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC)
         md2 = 0.0
@@ -856,14 +908,14 @@ def build_walls(PS, order, skin, BI, VW, old_ws, old_WI, old_WH):
             bbox[b, 3] = max(bbox[b, 3], VW[k, 1])
     ws = np.zeros(N + 1, np.int64)
     WI = np.empty((0, 7), np.int64)
-    WH = np.zeros((0, 4))
+    WH = np.zeros((0, NWH))
     for sweep in range(2):
         if sweep == 1:
             for a in range(N):
                 ws[a + 1] += ws[a]
             W = ws[N]
             WI = np.full((W, 7), -1, np.int64)
-            WH = np.zeros((W, 4))
+            WH = np.zeros((W, NWH))
         for a in range(N):
             px = PS[a, 0]
             py = PS[a, 1]

@@ -113,15 +113,18 @@ def bench(n: int, steps: int, threads: int = 1, seed: int = 0, warmup: int = 200
     sim = Simulation(st, paper_law(), gravity=(0.0, -9.81), threads=threads)
     sim.run(n_steps=warmup)
     compile_s = time.perf_counter() - t0
-    best = math.inf
-    best_cpu = math.inf
+    walls = []
+    cpus = []
     rebuilds0 = sim.n_rebuilds
+    load0 = os.getloadavg()[0]
     for _ in range(max(1, repeats)):
         t0 = time.perf_counter()
         c0 = time.process_time()
         sim.run(n_steps=steps)
-        best = min(best, time.perf_counter() - t0)
-        best_cpu = min(best_cpu, time.process_time() - c0)
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    best = min(walls)
+    best_cpu = min(cpus)
     return {
         "n": n,
         "steps": steps,
@@ -132,7 +135,11 @@ def bench(n: int, steps: int, threads: int = 1, seed: int = 0, warmup: int = 200
         # CPU time of this process: on a machine shared with other jobs this is the
         # undisturbed one-thread rate (for T threads it sums over threads)
         "particle_steps_per_cpu_s": n * steps / best_cpu,
-        "loadavg_1min": os.getloadavg()[0],
+        "particle_steps_per_s_median": n * steps / float(np.median(walls)),
+        # CPU / wall time of the best repeat: ~threads when the threads really ran in
+        # parallel, less when other jobs took the cores
+        "cpu_per_wall": round(cpus[int(np.argmin(walls))] / best, 3),
+        "loadavg_1min": round(max(load0, os.getloadavg()[0]), 2),
         "compile_s": round(compile_s, 3),
         "packing_s": round(t_pack, 3),
         "rebuilds": sim.n_rebuilds - rebuilds0,

@@ -32,3 +32,11 @@ ENERGY_MIN_SCALE = 1e-15
 #: Two-thread runs split the rows in chunks of balanced pair counts; below this many
 #: discs a second thread costs more in synchronisation than it gains.
 MIN_DISCS_PER_THREAD = 200
+#: Busy-wait iterations of an idle OpenMP (libgomp) thread before it sleeps, set as
+#: GOMP_SPINCOUNT unless the environment sets it. A two-thread step meets at one barrier;
+#: on a shared 2-core machine libgomp's default (300000, milliseconds of spinning) let
+#: the waiting thread hold a core the other one needed: at a load average of ~3.5, N =
+#: 2500 ran at 3-4 M particle-steps/s with the default and 8-13 M with 3000-30000;
+#: with the cores free, 30000 and the default both gave 41-43 M. Passive waiting (0)
+#: halved the free-core rate.
+OMP_SPIN_COUNT = 30000

@@ -180,3 +180,23 @@ def test_two_threads_reproduce_the_serial_run():
     np.testing.assert_allclose(w2, w1, rtol=1e-9, atol=1e-12 * np.abs(w1).max())
     np.testing.assert_allclose(b2, b1, rtol=1e-9, atol=1e-9 * np.abs(b1).max())
     assert e2["viscous"] == pytest.approx(e1["viscous"], rel=1e-9)
+
+
+@pytest.mark.skipif(__import__("numba").config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
+def test_two_thread_runs_are_deterministic():
+    # the ghost-force reduction has a fixed order: the same input and thread count must
+    # give the same numbers to the last bit, however the threads were scheduled
+    from dem.bench import dense_packing
+
+    st = dense_packing(600, rng=4)
+    out = []
+    for _ in range(2):
+        sim = Simulation(st, LAW, gravity=(0.0, -9.81), threads=2)
+        assert sim.threads == 2
+        sim.run(n_steps=200)
+        e = sim.energy()
+        out.append((sim.positions(), sim.velocities(), sim.angular_velocities(), sim.body_forces(),
+                    e["viscous"], e["friction"]))
+    for a, b in zip(*out):
+        assert np.array_equal(a, b)
+    assert out[0][4] > 0.0  # the dashpots worked: the run was not trivially at rest
