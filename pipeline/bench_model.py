@@ -41,7 +41,8 @@ def main(argv=None) -> int:
     with open(csv, "w") as fh:
         fh.write("id,x_m,y_m,r_m,size_class,marker_deg\n")
         for k in range(len(pk.r_m)):
-            fh.write(f"{k},{pk.xy_m[k, 0]!r},{pk.xy_m[k, 1]!r},{pk.r_m[k]!r},{pk.size_class[k]},\n")
+            fh.write(f"{k},{float(pk.xy_m[k, 0])!r},{float(pk.xy_m[k, 1])!r},{float(pk.r_m[k])!r},"
+                     f"{int(pk.size_class[k])},\n")
     t_pack = time.perf_counter() - t0
     t1 = time.perf_counter()
     with progress_bar("settling", total=1.0, unit="of max time") as bar:

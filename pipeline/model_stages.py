@@ -51,8 +51,11 @@ def read_particle_table(path) -> dict[str, np.ndarray]:
     if data.size == 0:
         raise DEMError(f"the particle table {path} is empty: no rods to settle")
     out = {name: np.asarray(data[name]) for name in names}
-    for c in ("x_m", "y_m", "r_m"):
-        out[c] = out[c].astype(np.float64)
+    for c in ("x_m", "y_m", "r_m", "size_class"):
+        try:
+            out[c] = out[c].astype(np.float64)
+        except ValueError:
+            raise DEMError(f"{path}: column {c} has non-numeric entries; expected the output of `rodshear detect`") from None
         if not np.all(np.isfinite(out[c])):
             raise DEMError(f"{path}: column {c} has empty or non-numeric entries")
     out["size_class"] = out["size_class"].astype(np.int64)

@@ -249,6 +249,7 @@ def _table(path, xy, r, cls=None):
     "setup, args, fragment",
     [
         ("empty", [], "empty"),
+        ("text", [], "non-numeric"),
         ("huge", [], "cannot fit"),
         ("ok", ["--set", "material.phi_mu=8"], "did you mean 'material.phi_mu_deg'"),
         ("ok", ["--set", "test.surcharge_Pa=-5"], "out of range"),
@@ -259,6 +260,8 @@ def test_settle_bad_input(tmp_path, capsys, setup, args, fragment):
     csv = tmp_path / "particles.csv"
     if setup == "empty":
         csv.write_text("id,x_m,y_m,r_m,size_class,marker_deg\n")
+    elif setup == "text":
+        csv.write_text("id,x_m,y_m,r_m,size_class,marker_deg\n0,abc,0.01,0.0025,0,\n1,0.02,0.01,0.0025,0,\n")
     elif setup == "huge":
         rng = np.random.default_rng(0)
         _table(csv, rng.uniform(0.01, 0.19, (3000, 2)), np.full(3000, 0.0025))
