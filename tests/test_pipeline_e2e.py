@@ -143,3 +143,21 @@ def test_bad_case_folders(tmp_path, capsys, problem, fragment):
     code = main(["run", str(folder), "-o", str(tmp_path / "out"), "--quiet"])
     err = capsys.readouterr().err
     assert code == 2 and fragment in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_later_photo_of_another_specimen_is_reported(case, ran, tmp_path):
+    import shutil
+
+    other = tmp_path / "case"
+    shutil.copytree(case, other)
+    img = cv2.imread(str(other / "x040.jpg"))
+    cv2.imwrite(str(other / "x040.jpg"), np.ascontiguousarray(img[:, ::-1]))  # mirrored: another arrangement
+    out = tmp_path / "out"
+    shutil.copytree(ran, out)
+    code = main(["run", str(other), "-o", str(out), "--quiet", "--set", "test.rate_m_per_s=0.02"])
+    assert code == 0
+    run = json.loads((out / "run.json").read_text())
+    status = {s["name"]: s["status"] for s in run["stages"]}
+    assert status["shear_phi16"] == "skipped" and status["track"] == "ran"   # only what changed is redone
+    assert any("x040.jpg" in w and "another specimen" in w for w in run["warnings"])
+    assert "another specimen" in (out / "report.html").read_text(encoding="utf-8")
