@@ -57,10 +57,11 @@ CHECK_INTERVAL_S = 5e-4
 class SettleError(DEMError):
     """Settling did not reach equilibrium; ``.state`` and ``.report`` say where it stopped."""
 
-    def __init__(self, message: str, state: State, report: dict):
+    def __init__(self, message: str, state: State | None = None, report: dict | None = None):
+        # defaults let the error cross a process boundary (pickle rebuilds it from the message)
         super().__init__(message)
         self.state = state
-        self.report = report
+        self.report = report or {}
 
 
 @dataclass

@@ -143,6 +143,8 @@ def run_settle(particles_csv, out_dir, cfg: dict, progress=None) -> dict:
         dem_io.save_state(out / "unsettled_state.npz", exc.state, law=law)
         _write_json(out / "settle_report.json", exc.report)
         raise
+    if progress is not None:
+        progress(1.0)  # equilibrium reached: the bar runs on the share of the allowed time
     report = res.report
     meta = {"apparatus": {f.name: getattr(app, f.name) for f in fields(app)}, "photo_xy_m": xy.tolist()}
     dem_io.save_state(out / "state.npz", res.state, law=law, metadata=meta)

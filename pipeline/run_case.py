@@ -150,16 +150,7 @@ def run_case(case_dir, out_dir, overrides=None, force: bool = False, vector: boo
     jobs = [(phi, particles, out, cfg, shear_cfg, force) for phi in phis]
     workers = min(len(jobs), os.cpu_count() or 1) if cfg["run"]["processes"] == 0 else cfg["run"]["processes"]
     if workers > 1 and len(jobs) > 1:
-        import multiprocessing
-
-        log.info("model stages of %d friction angles in %d processes", len(jobs), workers)
-        with bars(f"model stages ({len(jobs)} angles in parallel)", len(jobs), "angles") as bar:
-            with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-                done = 0
-                for chain in pool.map(_model_chain, jobs):
-                    stages += chain
-                    done += 1
-                    bar.to(done)
+        stages += _model_chains_parallel(jobs, workers, bars)
     else:
         for job in jobs:
             stages += _model_chain(job, bars)
@@ -210,12 +201,58 @@ def run_case(case_dir, out_dir, overrides=None, force: bool = False, vector: boo
     return summary
 
 
-def _model_chain(job, bars=None) -> list[StageResult]:
+def _model_chains_parallel(jobs: list, workers: int, bars) -> list[StageResult]:
+    """Run the friction angles' model chains in worker processes, relaying their progress."""
+    import contextlib
+    import multiprocessing
+    import queue
+    from concurrent.futures import wait
+
+    log.info("model stages of %d friction angles in %d processes", len(jobs), workers)
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Manager() as manager, contextlib.ExitStack() as open_bars:
+        q = manager.Queue()
+        shown: dict = {}
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures = [pool.submit(_model_chain, job, None, q) for job in jobs]
+            pending = set(futures)
+            while pending:
+                _, pending = wait(pending, timeout=0.5)
+                while True:
+                    try:
+                        name, total, unit, value = q.get_nowait()
+                    except queue.Empty:
+                        break
+                    if name not in shown:
+                        shown[name] = open_bars.enter_context(bars(name, total, unit))
+                    shown[name].to(value)
+            return [st for f in futures for st in f.result()]
+
+
+class _QueueBars:
+    """A progress factory for a worker process: sends (name, total, unit, value) to the parent."""
+
+    def __init__(self, q):
+        self.q = q
+
+    def __call__(self, name, total, unit):
+        import contextlib
+
+        q = self.q
+
+        class _Bar:
+            def to(self, value):
+                q.put((name, total, unit, float(value)))
+
+        return contextlib.nullcontext(_Bar())
+
+
+def _model_chain(job, bars=None, progress_queue=None) -> list[StageResult]:
     """Settle and shear for one friction angle (a process-pool task: arguments are plain data)."""
     from pipeline.model_stages import run_settle, run_shear
 
     phi, particles, out, cfg, shear_cfg, force = job
-    bars = bars or _no_progress
+    bars = bars or (_QueueBars(progress_queue) if progress_queue is not None else _no_progress)
     tag = phi_tag(phi)
     cfg_phi = json.loads(json.dumps(cfg))
     cfg_phi["material"]["phi_mu_deg"] = phi
