@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from scipy import ndimage
 
 from imaging import config as C
 
@@ -46,7 +45,6 @@ def sample_bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray
     shp = x.shape
     n = x.size
     rows = -(-n // _REMAP_COLS)
-    pad = rows * _REMAP_COLS - n
     xm = np.full(rows * _REMAP_COLS, -10.0, np.float32)
     ym = np.full(rows * _REMAP_COLS, -10.0, np.float32)
     xm[:n] = x.ravel()

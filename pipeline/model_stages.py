@@ -7,10 +7,8 @@ its own folder, with a ``run.json`` provenance file.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
-import os
 import time
 from dataclasses import fields, replace
 from pathlib import Path
@@ -25,6 +23,7 @@ from dem.model import ContactLaw
 from dem.settle import SettleError, settle
 from dem.shear import ShearTest, git_revision, versions
 from pipeline.errors import ConfigError
+from pipeline.stages import write_json
 
 log = logging.getLogger(__name__)
 
@@ -102,12 +101,6 @@ def model_radii(table: dict, cfg: dict) -> np.ndarray:
     return 0.5 * d[cls]
 
 
-def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=str), encoding="utf-8")
-    os.replace(tmp, path)
-
-
 def _provenance(stage: str, cfg: dict, completed: bool, **extra) -> dict:
     return {"stage": stage, "completed": completed, "config": cfg, "seed": cfg["run"]["seed"],
             "versions": versions(), "git_revision": git_revision(), **extra}
@@ -127,7 +120,7 @@ def run_settle(particles_csv, out_dir, cfg: dict, progress=None) -> dict:
     xy = np.column_stack([table["x_m"], table["y_m"]])
     app = apparatus(cfg, specimen_top_m=float(np.max(xy[:, 1] + r)))
     law = contact_law(cfg)
-    _write_json(out / "run.json", _provenance("settle", cfg, False))
+    write_json(out / "run.json", _provenance("settle", cfg, False))
     ids = table["id"].astype(np.int64) if "id" in table else None
     theta = None
     if "marker_deg" in table:
@@ -141,7 +134,7 @@ def run_settle(particles_csv, out_dir, cfg: dict, progress=None) -> dict:
                      threads=cfg["run"]["threads"], progress=progress)
     except SettleError as exc:
         dem_io.save_state(out / "unsettled_state.npz", exc.state, law=law)
-        _write_json(out / "settle_report.json", exc.report)
+        write_json(out / "settle_report.json", exc.report)
         raise
     if progress is not None:
         progress(1.0)  # equilibrium reached: the bar runs on the share of the allowed time
@@ -149,8 +142,8 @@ def run_settle(particles_csv, out_dir, cfg: dict, progress=None) -> dict:
     meta = {"apparatus": {f.name: getattr(app, f.name) for f in fields(app)}, "photo_xy_m": xy.tolist()}
     dem_io.save_state(out / "state.npz", res.state, law=law, metadata=meta)
     report["apparatus"] = meta["apparatus"]
-    _write_json(out / "settle_report.json", report)
-    _write_json(out / "run.json", _provenance("settle", cfg, True, wall_time_s=time.perf_counter() - t0,
+    write_json(out / "settle_report.json", report)
+    write_json(out / "run.json", _provenance("settle", cfg, True, wall_time_s=time.perf_counter() - t0,
                                               dt_s=report["dt_s"], summary={k: v for k, v in report.items()
                                                                             if k != "history"}))
     return report

@@ -195,9 +195,10 @@ def run_case(case_dir, out_dir, overrides=None, force: bool = False, vector: boo
         "stages": [{"name": s.name, "status": s.status, "wall_time_s": s.wall_time_s, "folder": str(s.folder)}
                    for s in stages],
     }
-    from pipeline.model_stages import _provenance, _write_json
+    from pipeline.model_stages import _provenance
+    from pipeline.stages import write_json
 
-    _write_json(out / "run.json", _provenance("run", cfg, True, **summary))
+    write_json(out / "run.json", _provenance("run", cfg, True, **summary))
     return summary
 
 
@@ -359,9 +360,8 @@ def _px_per_m(particles: Path) -> float | None:
     summary = particles.with_name("particles.summary.json")
     if summary.is_file():
         s = json.loads(summary.read_text())
-        for key in ("px_per_m",):
-            if key in s:
-                return float(s[key])
+        if "px_per_m" in s:
+            return float(s["px_per_m"])
         if "px_per_cm" in s:
             return float(s["px_per_cm"]) * 100.0
     return None

@@ -51,7 +51,8 @@ def stage_key(inputs: Iterable[Path], settings: dict) -> str:
     return h.hexdigest()
 
 
-def _write_json(path: Path, data: dict) -> None:
+def write_json(path: Path, data: dict) -> None:
+    """Write ``data`` as indented JSON, atomically (temporary name, then rename)."""
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=str), encoding="utf-8")
     os.replace(tmp, path)
@@ -105,7 +106,7 @@ def run_stage(name: str, folder: Path, inputs: Iterable[Path], settings: dict, f
             log.info("%s: up to date, skipped", name)
             return StageResult(name, folder, "skipped", old.get("wall_time_s", 0.0), old.get("value"), outputs)
     folder.mkdir(parents=True, exist_ok=True)
-    _write_json(record, {"stage": name, "key": key, "completed": False, "started": time.time()})
+    write_json(record, {"stage": name, "key": key, "completed": False, "started": time.time()})
     t0 = time.perf_counter()
     value = fn(folder)
     wall = time.perf_counter() - t0
@@ -114,6 +115,6 @@ def run_stage(name: str, folder: Path, inputs: Iterable[Path], settings: dict, f
         stored = value
     except (TypeError, ValueError):
         stored = None
-    _write_json(record, {"stage": name, "key": key, "completed": True, "wall_time_s": wall, "value": stored,
+    write_json(record, {"stage": name, "key": key, "completed": True, "wall_time_s": wall, "value": stored,
                          "inputs": [str(p) for p in inputs], "settings": settings})
     return StageResult(name, folder, "ran", wall, value, outputs)
