@@ -96,7 +96,7 @@ _DIGEST_TAG = b"rodshear-sha256:"
 # --------------------------------------------------------------------------------------
 # Atomic writes
 # --------------------------------------------------------------------------------------
-def _atomic_write(path: Path, write, suffix: str = "") -> None:
+def atomic_write(path: Path, write, suffix: str = "") -> None:
     """Call ``write(tmp_path)`` on a temporary file next to ``path``, then move it in place."""
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
@@ -314,7 +314,7 @@ def save_state(path, state: State, *, law: ContactLaw | None = None, metadata: d
         with open(tmp, "wb") as fh:
             fh.write(_with_digest(buf.getvalue()))
 
-    _atomic_write(path, write)
+    atomic_write(path, write)
     return path
 
 
@@ -499,7 +499,7 @@ def _forces_to_lines(state: State, forces) -> dict[str, np.ndarray]:
 
 
 def _write_mesh(path: Path, mesh: meshio.Mesh) -> None:
-    _atomic_write(path, lambda tmp: meshio.write(tmp, mesh, file_format="vtu"))
+    atomic_write(path, lambda tmp: meshio.write(tmp, mesh, file_format="vtu"))
 
 
 def _particles_mesh(state: State) -> meshio.Mesh:
@@ -616,7 +616,7 @@ def write_pvd(path, entries) -> Path:
         rel = os.path.relpath(Path(file), path.parent if str(path.parent) else ".")
         ET.SubElement(coll, "DataSet", timestep=repr(t), group="", part="0", file=Path(rel).as_posix())
     tree = ET.ElementTree(root)
-    _atomic_write(path, lambda tmp: tree.write(tmp, encoding="utf-8", xml_declaration=True))
+    atomic_write(path, lambda tmp: tree.write(tmp, encoding="utf-8", xml_declaration=True))
     return path
 
 

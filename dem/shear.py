@@ -31,7 +31,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import platform
 import shutil
 import subprocess
@@ -174,17 +173,17 @@ def frame_arrays(sim: Simulation, cf=None) -> dict:
     return out
 
 
-def _atomic_savez(path: Path, arrays: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
+def _savez_to(tmp: Path, arrays: dict) -> None:
+    with open(tmp, "wb") as fh:  # a file handle: np.savez would append ".npz" to the name
         np.savez_compressed(fh, **arrays)
-    os.replace(tmp, path)
+
+
+def _atomic_savez(path: Path, arrays: dict) -> None:
+    dem_io.atomic_write(path, lambda tmp: _savez_to(tmp, arrays))
 
 
 def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    dem_io.atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
 def git_revision() -> str | None:
@@ -498,9 +497,8 @@ def write_timeseries(path: Path, rec: dict) -> None:
     """Write the record as CSV with a header of named columns (atomically)."""
     cols = [c for c in RECORD_COLUMNS]
     data = np.column_stack([rec[c] for c in cols])
-    tmp = path.with_name(path.name + ".tmp")
-    np.savetxt(tmp, data, delimiter=",", header=",".join(cols), comments="", fmt="%.10g")
-    os.replace(tmp, path)
+    dem_io.atomic_write(path, lambda tmp: np.savetxt(tmp, data, delimiter=",", header=",".join(cols), comments="",
+                                                      fmt="%.10g"))
 
 
 def read_timeseries(path) -> dict:

@@ -32,8 +32,6 @@ import functools
 import io
 import json
 import logging
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,6 +39,7 @@ import cv2
 import numpy as np
 
 from imaging.errors import ImagingError
+from imaging.io import write_bytes_atomic
 from imaging.lens import LensModel
 
 logger = logging.getLogger(__name__)
@@ -280,7 +279,7 @@ class RenderResult:
             data = _encode(self.image, ".png", [])
         else:
             raise ImagingError(f"cannot write photo with suffix {path.suffix!r}; use .png or .jpg")
-        _atomic_write_bytes(path, data)
+        write_bytes_atomic(path, data)
 
     def write_truth(self, path_csv) -> None:
         """Write the truth table as CSV, one row per rod, columns :data:`TRUTH_COLUMNS`."""
@@ -291,7 +290,7 @@ class RenderResult:
         for row in zip(*cols):
             w.writerow([int(v) if c in ("id", "size_class") else f"{float(v):.6f}" if "_px" in c or c.endswith("deg") else repr(float(v))
                         for c, v in zip(TRUTH_COLUMNS, row)])
-        _atomic_write_bytes(Path(path_csv), buf.getvalue().encode())
+        write_bytes_atomic(Path(path_csv), buf.getvalue().encode())
 
     def meta(self) -> dict:
         """JSON-serialisable description: scale, origin, ROI, lens, box, options."""
@@ -318,22 +317,6 @@ def _encode(img, ext, params) -> bytes:
     if not ok:
         raise ImagingError(f"OpenCV could not encode the image as {ext}; check the image dtype (uint8)")
     return buf.tobytes()
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give a normal file's mode
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 # --- drawing helpers (canvas coordinates: pixel centres at integers) ----------------
@@ -854,7 +837,7 @@ def _main(argv=None) -> int:
     res.write_truth(out / "truth.csv")
     meta = res.meta()
     meta.update(seed=args.seed, packing_fraction=float(pk.fraction))
-    _atomic_write_bytes(out / "meta.json", json.dumps(meta, indent=2).encode())
+    write_bytes_atomic(out / "meta.json", json.dumps(meta, indent=2).encode())
     return 0
 
 
