@@ -579,6 +579,23 @@ class DetectionResult:
 
         write_csv_atomic(path, CSV_COLUMNS, self.rows())
 
+    def write_outputs(self, csv_path, image=None, overlay_path=None) -> dict:
+        """Write the overlay (if asked), ``<stem>.summary.txt`` and ``.summary.json`` and, last,
+        the CSV — each atomically — and return the summary as plain JSON types."""
+        import json
+        from pathlib import Path
+
+        from imaging.io import write_image_atomic, write_text_atomic
+
+        stem = str(Path(csv_path).with_suffix(""))
+        if overlay_path is not None:
+            write_image_atomic(overlay_path, self.overlay(image))
+        write_text_atomic(stem + ".summary.txt", format_summary(self.summary) + "\n")
+        summary = _jsonable(self.summary)
+        write_text_atomic(stem + ".summary.json", json.dumps(summary, indent=2, default=str) + "\n")
+        self.write_csv(csv_path)
+        return summary
+
     def summary_text(self) -> str:
         """The summary as human-readable lines."""
         return format_summary(self.summary)
@@ -631,6 +648,19 @@ def draw_overlay(image: np.ndarray, res: DetectionResult) -> np.ndarray:
         cv2.putText(out, str(i), (int(x - 0.4 * r), int(y + 0.2 * r)), cv2.FONT_HERSHEY_SIMPLEX, font_scale,
                     (255, 255, 255), 1, cv2.LINE_AA)
     return out
+
+
+def _jsonable(obj):
+    """Nested dicts/lists of NumPy values as plain Python values (for JSON)."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
 
 
 def format_summary(s: dict) -> str:

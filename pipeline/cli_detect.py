@@ -9,7 +9,6 @@ the fitted circles on the photo.  Flags win over the case file given with --meta
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 from pathlib import Path
 
@@ -81,7 +80,7 @@ def _settings(args) -> dict:
 
 def run(args) -> int:
     from imaging.detect import detect, format_summary
-    from imaging.io import read_image, write_image_atomic, write_text_atomic
+    from imaging.io import read_image
 
     s = _settings(args)
     out = Path(args.output)
@@ -101,25 +100,6 @@ def run(args) -> int:
     for line in text.splitlines():
         log.info("%s", line)
     # outputs: everything is computed first, then written atomically, CSV last
-    stem = out.with_suffix("")
-    if args.overlay:
-        write_image_atomic(args.overlay, res.overlay(image))
-    write_text_atomic(str(stem) + ".summary.txt", text + "\n")
-    write_text_atomic(str(stem) + ".summary.json", json.dumps(_jsonable(res.summary), indent=2) + "\n")
-    res.write_csv(out)
+    res.write_outputs(out, image, args.overlay or None)
     print(f"{len(res)} rods -> {out}")
     return 0
-
-
-def _jsonable(obj):
-    import numpy as np
-
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj

@@ -300,29 +300,14 @@ def _stage_files(st: StageResult) -> list[Path]:
 
 
 def _detect(image, cfg: dict, folder: Path) -> dict:
-    from imaging.detect import detect, format_summary
-    from imaging.io import write_image_atomic, write_text_atomic
+    from imaging.detect import detect
 
     im = cfg["imaging"]
     res = detect(image, px_per_cm=im["px_per_cm"], diameters_cm=None if im["free_sizes"] else im["diameters_cm"],
                  free_sizes=im["free_sizes"], distortion=im["distortion"], roi_px=im["roi_px"],
                  box_width_m=cfg["apparatus"]["width_m"])
-    write_image_atomic(folder / "overlay.png", res.overlay(image))
-    write_text_atomic(folder / "particles.summary.txt", format_summary(res.summary) + "\n")
-    summary = json.loads(json.dumps(res.summary, default=_jsonable))
-    write_text_atomic(folder / "particles.summary.json", json.dumps(summary, indent=2) + "\n")
-    res.write_csv(folder / "particles.csv")
-    return summary
-
-
-def _jsonable(obj):
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (np.floating,)):
-        return float(obj)
-    return str(obj)
+    return json.loads(json.dumps(res.write_outputs(folder / "particles.csv", image, folder / "overlay.png"),
+                                 default=str))
 
 
 def _track(photo_before: Path, photos: list[Path], during: list[dict], particles: Path, cfg: dict,
