@@ -14,9 +14,12 @@ Array layouts (internal, N discs, P candidate pairs, W disc-feature candidates)
 * ``invI (N,)``: 1 / moment of inertia (0 for fixed discs)
 * pair list, CSR by row i, only j > i: ``nstart (N+1)``, ``nj (P)`` int32, ``H (P, 2)``
   = tangential displacement s (m, along t = perp(n)), reference overlap delta0 (m)
-* wall candidates, CSR by disc: ``ws (N+1)``, ``WI (W, 7)`` int64 = kind (1 edge,
-  2 corner), body, feature, four adjacent-feature slots of the same disc (-1 if none);
-  ``WH (W, 4)`` = s, delta0, force-active in the previous step (0/1), scratch
+* wall candidates, CSR by disc: ``ws (N+1)``, ``WI (W, 12)`` int64 = kind (1 edge,
+  2 corner), body, feature, four adjacent-feature slots of the same disc (-1 if none), then
+  the feature's vertex indices i0, i1, i2 and has_prev, has_next (:func:`feature_vertices`,
+  fixed at the list build: vertices move, their indices do not);
+  ``WH (W, 9)`` = s, delta0, force-active in the previous step (0/1), then this step's
+  scratch: touching now (0/1), delta, nx, ny, cx, cy
 * bodies (nb): ``BP (nb, 3)`` pose x, y, angle; ``BV (nb, 3)`` vx, vy, omega;
   ``BI (nb, 8)`` int64 = motion (0 fixed, 1 prescribed, 2 free), contact type, closed,
   vertex start, vertex count, dof x, dof y, dof rot; ``BM (nb, 7)`` = 1/m, 1/I, m, applied
@@ -52,8 +55,9 @@ os.environ.setdefault("GOMP_SPINCOUNT", str(config.OMP_SPIN_COUNT))
 NACC = 8
 #: columns of the disc force accumulator FA (and of the ghost buffers G)
 NFA = 8
-#: columns of the disc-wall history array WH
-NWH = 4
+#: columns of the disc-wall candidate array WI and of the history/scratch array WH
+NWI = 12
+NWH = 9
 #: LLVM fast-math flags of the pair kernel: fused multiply-add ("contract", ~1.25x; results
 #: change at round-off, ~1e-16 relative per operation) and signed-zero freedom ("nsz").
 #: Never "nnan"/"ninf": blow-up detection relies on NaN comparing false.
@@ -217,13 +221,19 @@ def _walls(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, AC
         tdi = 0.0
         fsxi = 0.0
         fsyi = 0.0
-        # pass 1: which features own a contact now
+        # pass 1: which features own a contact now; the geometry is kept for pass 3
         for q in range(q0, q1):
-            b = WI[q, 1]
-            i0, i1, i2, hp, hn = feature_vertices(WI[q, 0], WI[q, 2], BI[b, 3], BI[b, 4], BI[b, 2])
+            i0 = WI[q, 7]
+            i1 = WI[q, 8]
+            i2 = WI[q, 9]
             touching, delta, nx, ny, cx, cy = wall_geometry(WI[q, 0], px, py, r, VW[i0, 0], VW[i0, 1], VW[i1, 0],
-                                                            VW[i1, 1], VW[i2, 0], VW[i2, 1], hp, hn)
+                                                            VW[i1, 1], VW[i2, 0], VW[i2, 1], WI[q, 10], WI[q, 11])
             WH[q, 3] = 1.0 if touching else 0.0
+            WH[q, 4] = delta
+            WH[q, 5] = nx
+            WH[q, 6] = ny
+            WH[q, 7] = cx
+            WH[q, 8] = cy
         # pass 2: a contact that just passed onto an adjacent feature (edge <-> corner)
         # keeps its tangential spring and reference overlap: crossing a joint is smooth
         for q in range(q0, q1):
@@ -241,9 +251,12 @@ def _walls(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, AC
         for q in range(q0, q1):
             b = WI[q, 1]
             ct = BI[b, 1]
-            i0, i1, i2, hp, hn = feature_vertices(WI[q, 0], WI[q, 2], BI[b, 3], BI[b, 4], BI[b, 2])
-            touching, delta, nx, ny, cx, cy = wall_geometry(WI[q, 0], px, py, r, VW[i0, 0], VW[i0, 1], VW[i1, 0],
-                                                            VW[i1, 1], VW[i2, 0], VW[i2, 1], hp, hn)
+            touching = WH[q, 3] == 1.0
+            delta = WH[q, 4]
+            nx = WH[q, 5]
+            ny = WH[q, 6]
+            cx = WH[q, 7]
+            cy = WH[q, 8]
             s = WH[q, 0]
             d0 = WH[q, 1]
             if not touching or delta <= d0:
@@ -907,14 +920,14 @@ def build_walls(PS, order, skin, BI, VW, old_ws, old_WI, old_WH):
             bbox[b, 2] = max(bbox[b, 2], VW[k, 0])
             bbox[b, 3] = max(bbox[b, 3], VW[k, 1])
     ws = np.zeros(N + 1, np.int64)
-    WI = np.empty((0, 7), np.int64)
+    WI = np.empty((0, NWI), np.int64)
     WH = np.zeros((0, NWH))
     for sweep in range(2):
         if sweep == 1:
             for a in range(N):
                 ws[a + 1] += ws[a]
             W = ws[N]
-            WI = np.full((W, 7), -1, np.int64)
+            WI = np.full((W, NWI), -1, np.int64)
             WH = np.zeros((W, NWH))
         for a in range(N):
             px = PS[a, 0]
@@ -958,6 +971,12 @@ def build_walls(PS, order, skin, BI, VW, old_ws, old_WI, old_WH):
                     f = WI[q, 2]
                     m = BI[b, 4]
                     closed = BI[b, 2] != 0
+                    i0, i1, i2, hp, hn = feature_vertices(kind, f, BI[b, 3], m, BI[b, 2])
+                    WI[q, 7] = i0
+                    WI[q, 8] = i1
+                    WI[q, 9] = i2
+                    WI[q, 10] = hp
+                    WI[q, 11] = hn
                     if kind == 1:
                         WI[q, 3] = _find_wall(ws, WI, a, 2, b, f)
                         WI[q, 4] = _find_wall(ws, WI, a, 2, b, (f + 1) % m)

@@ -32,6 +32,10 @@ ENERGY_MIN_SCALE = 1e-15
 #: Two-thread runs split the rows in chunks of balanced pair counts; below this many
 #: discs a second thread costs more in synchronisation than it gains.
 MIN_DISCS_PER_THREAD = 200
+#: Work of one disc-wall candidate in units of one candidate pair, for balancing the rows
+#: of two threads: on the 563-rod default specimen the wall loop took ~37 ns per candidate
+#: and the pair loop ~11 ns per candidate pair (each timed alone, one thread).
+WALL_CANDIDATE_COST = 3.0
 #: Busy-wait iterations of an idle OpenMP (libgomp) thread before it sleeps, set as
 #: GOMP_SPINCOUNT unless the environment sets it. A two-thread step meets at one barrier;
 #: on a shared 2-core machine libgomp's default (300000, milliseconds of spinning) let

@@ -297,7 +297,7 @@ class Simulation:
         self.nj = np.zeros(0, np.int32)
         self.H = np.zeros((0, 2))
         self.ws = np.zeros(n + 1, np.int64)
-        self.WI = np.zeros((0, 7), np.int64)
+        self.WI = np.zeros((0, K.NWI), np.int64)
         self.WH = np.zeros((0, K.NWH))
         self.G = np.zeros((self.threads, n if self.threads > 1 else 1, K.NFA))
         self.GR = np.zeros((self.threads, 2), np.int64)
@@ -336,8 +336,9 @@ class Simulation:
             self.chunks = np.array([0, n], np.int64)
             self.fuse = np.zeros(1, np.int64)
             return
-        # balance rows by (1 + pairs) work
-        cost = np.cumsum(1.0 + np.diff(self.nstart) + np.diff(self.ws))
+        # balance rows by their work: one unit per disc and per candidate pair, and
+        # config.WALL_CANDIDATE_COST units per disc-wall candidate
+        cost = np.cumsum(1.0 + np.diff(self.nstart) + config.WALL_CANDIDATE_COST * np.diff(self.ws))
         targets = cost[-1] * np.arange(1, T) / T
         cuts = np.searchsorted(cost, targets) + 1
         self.chunks = np.concatenate([[0], cuts, [n]]).astype(np.int64)
