@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "shear": ("pipeline.cli_shear", "run the direct shear test on a settled state -> record, snapshots"),
     "track": ("pipeline.cli_track", "track every rod from the photo before shearing into a later photo"),
     "run": ("pipeline.cli_run", "run the whole chain on a case folder -> figures and report"),
+    "export-lammps": ("pipeline.cli_export", "write a LAMMPS deck of the settled specimen's shear test"),
 }
 
 EXIT_USER_ERROR = 2

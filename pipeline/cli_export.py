@@ -1,0 +1,95 @@
+"""Write a LAMMPS deck of the direct shear test of a settled specimen.
+
+Writes OUT/in.shear (the deck, with a comment header that explains it), OUT/data.shear
+(rods, wall particles of both box halves, plate particles), OUT/plate.rigid and
+OUT/export.json; the test settings come from the case file (--meta / --set) as for
+`rodshear shear`. With --run, runs `lmp` on it and writes OUT/timeseries_lammps.csv in the
+column names of our timeseries.csv. Run it yourself with `lmp -in in.shear`, or in
+parallel with `mpirun -np 8 lmp -in in.shear`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from pipeline.case import friction_angles, load_config
+from pipeline.cli_common import add_config_arguments
+
+SERIES_CSV = "timeseries_lammps.csv"
+
+
+def add_arguments(parser):
+    parser.add_argument("settled", help="folder written by `rodshear settle` (or its state.npz)")
+    parser.add_argument("-o", "--out", required=True, help="output folder of the deck")
+    parser.add_argument("--run", action="store_true", help=f"run `lmp` on the deck and write {SERIES_CSV}")
+    parser.add_argument("--reference-overlaps", choices=("error", "shrink"), default="error",
+                        help="reference overlaps of the settled state (no force in rodshear, repulsive in "
+                             "LAMMPS): refuse them (default) or shrink those rods to remove them")
+    parser.add_argument("--np", type=int, default=1, metavar="N", help="MPI processes for --run (mpirun -np N)")
+    add_config_arguments(parser)
+
+
+def _write_csv(path: Path, series: dict) -> None:
+    import numpy as np
+
+    from dem import io as dem_io
+    from dem.lammps_shear import SERIES_COLUMNS
+
+    cols = [c for c in SERIES_COLUMNS if c != "step"]
+    data = np.column_stack([series[c] for c in cols])
+    dem_io.atomic_write(path, lambda tmp: np.savetxt(tmp, data, delimiter=",", header=",".join(cols), comments="",
+                                                      fmt="%.10g"))
+
+
+def run(args) -> int:
+    from dem import io as dem_io
+    from dem.apparatus import Apparatus
+    from dem.errors import DEMError
+    from dem.lammps_shear import export_shear_deck, run_shear_deck
+    from dem.shear import git_revision, versions
+    from pipeline.model_stages import contact_law
+    from pipeline.stages import write_json
+
+    cfg = load_config(args.meta, args.set)
+    phis = friction_angles(cfg)
+    settled = Path(args.settled)
+    path = settled / "state.npz" if settled.is_dir() else settled
+    if not path.is_file():
+        raise DEMError(f"no settled state at {path}; run `rodshear settle` first")
+    loaded = dem_io.read_state_file(path)
+    app_meta = loaded.metadata.get("apparatus")
+    if not app_meta:
+        raise DEMError(f"{path} has no apparatus record; it was not written by `rodshear settle`")
+    app = Apparatus(**app_meta)
+    law = contact_law(cfg, phis[0])
+    t = cfg["test"]
+    out = Path(args.out)
+    info = export_shear_deck(loaded.state, app, law, out, rate=t["rate_m_per_s"], x_max=t["x_max_m"],
+                             surcharge_Pa=t["surcharge_Pa"], dt=t["dt_s"], record_every=t["record_every_m"],
+                             ramp=t["ramp_m"], reference_overlaps=args.reference_overlaps)
+    record = {"stage": "export-lammps", "settled": str(path), "config": cfg, "phi_mu_deg": phis[0],
+              "export": {k: (str(v) if isinstance(v, Path) else v) for k, v in info.items()},
+              "versions": versions(), "git_revision": git_revision()}
+    if len(phis) > 1:
+        print(f"note: material.phi_mu_deg lists {phis}; the deck uses the first, {phis[0]} deg")
+    print(
+        f"wrote {info['deck']} for {info['n_rods']} rods, {info['n_lower']} + {info['n_upper']} box and "
+        f"{info['n_plate']} plate particles (spacing {info['wall_spacing_m'] * 1e3:.3g} mm, bumps "
+        f"{info['bump_height_m'] * 1e6:.2g} um): {info['n_steps']} steps of {info['dt_s']:.3g} s to x = "
+        f"{t['x_max_m'] * 100:.3g} cm; tangential history of {info['history_dropped']} contacts not carried over"
+        + (f"; {info['shrunk_rods']} rods shrunk by up to {info['max_shrink_m'] * 1e6:.2g} um for reference overlaps"
+           if info["shrunk_rods"] else "")
+    )
+    write_json(out / "export.json", record)
+    if args.verbose_json:
+        print(json.dumps(record["export"], indent=2, sort_keys=True))
+    if args.run:
+        res = run_shear_deck(out, processes=args.np)
+        _write_csv(out / SERIES_CSV, res)
+        record["lammps"] = {"wall_time_s": res["wall_time_s"], "version": res["version"], "processes": args.np}
+        peak = float(max(res["ratio_apparent"][1:])) if len(res["ratio_apparent"]) > 1 else float("nan")
+        print(f"LAMMPS ran in {res['wall_time_s']:.1f} s ({res['version']}): peak (t/s)_a {peak:.3f} "
+              f"-> {out / SERIES_CSV}")
+        write_json(out / "export.json", record)
+    return 0
