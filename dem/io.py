@@ -45,6 +45,7 @@ import dataclasses
 import hashlib
 import io as io_module
 import json
+import logging
 import math
 import os
 import tempfile
@@ -70,14 +71,18 @@ from dem.model import (
     State,
 )
 
+log = logging.getLogger(__name__)
+
 __all__ = [
     "STATE_FORMAT",
     "STATE_FORMAT_VERSION",
     "LoadedState",
     "VTKSeries",
     "contact_lines",
+    "atomic_write",
     "load_state",
     "read_state_file",
+    "remove_temporaries",
     "save_state",
     "write_pvd",
     "write_vtk_snapshot",
@@ -89,6 +94,8 @@ STATE_FORMAT = "rodshear-state"
 STATE_FORMAT_VERSION = 1
 
 _META = "meta/"
+#: Suffix of the temporary files of :func:`atomic_write` (see :func:`remove_temporaries`).
+TEMP_SUFFIX = ".tmp"
 #: Zip comment prefix of the whole-file SHA-256 digest.
 _DIGEST_TAG = b"rodshear-sha256:"
 
@@ -102,17 +109,41 @@ def atomic_write(path: Path, write, suffix: str = "") -> None:
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise DEMError(f"output folder {folder} does not exist; create it first")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + ".tmp", dir=folder)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + TEMP_SUFFIX, dir=folder)
     os.close(fd)
     tmp_path = Path(tmp)
     try:
         write(tmp_path)
         with open(tmp_path, "rb+") as fh:
             os.fsync(fh.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp_path, 0o666 & ~umask)  # mkstemp creates 0600; give a normal file's mode
         os.replace(tmp_path, path)
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+def remove_temporaries(folder, recursive: bool = True) -> int:
+    """Delete the temporary files a killed writer left in ``folder``; returns how many.
+
+    Every atomic writer of the toolkit names its temporary ``.<name>.<random>.tmp`` (or
+    ``...tmp.<ext>``) next to the target, so a leftover can only come from a writer that
+    died before its rename. Call it only on a folder no live process is writing.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return 0
+    pattern = "**/.*.tmp*" if recursive else ".*.tmp*"
+    count = 0
+    for p in folder.glob(pattern):
+        if p.is_file() and (p.name.endswith(TEMP_SUFFIX) or ".tmp." in p.name):
+            p.unlink(missing_ok=True)
+            count += 1
+    if count:
+        log.info("removed %d temporary file(s) left by an interrupted run in %s", count, folder)
+    return count
 
 
 # --------------------------------------------------------------------------------------

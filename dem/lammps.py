@@ -214,6 +214,12 @@ def _check_law(law: ContactLaw) -> None:
         raise DEMError("LAMMPS fix wall/gran applies wall friction at the full radius; use wall_torque_arm='radius'")
 
 
+def _write_text(path: Path, text: str) -> None:
+    from dem.io import atomic_write
+
+    atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+
 def write_deck(folder, state: State, law: ContactLaw, *, dt: float, n_steps: int,
                walls: tuple[Wall, ...] | list[Wall] = (), gravity=(0.0, -9.81), dump_every: int | None = None,
                thermo_every: int | None = None, velocity_shift: bool = True) -> Path:
@@ -286,7 +292,7 @@ def write_deck(folder, state: State, law: ContactLaw, *, dt: float, n_steps: int
     for k in range(d.n):
         w = 0.0 if d.fixed[k] else d.omega[k]
         lines.append(f"{k + 1} {_f(v0[k, 0])} {_f(v0[k, 1])} 0.0 0.0 0.0 {_f(w)}")
-    (folder / "data.discs").write_text("\n".join(lines) + "\n")
+    _write_text(folder / "data.discs", "\n".join(lines) + "\n")
 
     deck = [
         "# rodshear dem.lammps cross-check deck",
@@ -323,7 +329,7 @@ def write_deck(folder, state: State, law: ContactLaw, *, dt: float, n_steps: int
     ]
     text = "\n".join(deck) + "\n"
     path = folder / "in.dem"
-    path.write_text(text)
+    _write_text(path, text)
     return path
 
 

@@ -28,9 +28,11 @@ Record (``timeseries.csv``, SI units, forces per metre of rod):
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
+import os
 import platform
 import shutil
 import subprocess
@@ -55,6 +57,9 @@ SUBSTEPS_PER_RECORD = 5
 DILATANCY_WINDOW_M = 2.0e-4
 #: Checkpoint every this many records (0.1 cm at the default interval).
 CHECKPOINT_EVERY_RECORDS = 20
+#: The latest checkpoint and the one before it (kept in case the latest is damaged).
+CHECKPOINT_FILE = "checkpoint.npz"
+CHECKPOINT_PREV_FILE = "checkpoint.prev.npz"
 #: Shear-zone thickness used for the inertial number, in mean rod diameters: shear bands in
 #: 2D granular assemblies are some 5-10 diameters thick, and the thinner band gives the
 #: larger strain rate, so 5 gives the conservative (larger) inertial number.
@@ -245,7 +250,8 @@ class ShearTest:
     app : Apparatus
     law : ContactLaw
     out_dir : str or Path
-        Folder of ``timeseries.csv``, ``snapshots/``, ``checkpoint.npz``, ``run.json``.
+        Folder of ``timeseries.csv``, ``snapshots/``, ``checkpoint.npz`` (and the one before
+        it, ``checkpoint.prev.npz``), ``run.json``.
     rate : float
         Shear rate of the lower half, m/s.
     x_max : float
@@ -305,14 +311,15 @@ class ShearTest:
     def _prepare(self, resume: bool):
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "frames").mkdir(exist_ok=True)
-        ck = self.out / "checkpoint.npz"
+        dem_io.remove_temporaries(self.out)  # left by a killed run's atomic writes
         self.rows: list[list[float]] = []
         self.k = 0
-        if resume and ck.exists():
-            loaded = dem_io.read_state_file(ck)
+        if not resume:
+            for name in (CHECKPOINT_FILE, CHECKPOINT_PREV_FILE):
+                (self.out / name).unlink(missing_ok=True)
+        loaded = self._usable_checkpoint() if resume else None
+        if loaded is not None:
             meta = loaded.metadata
-            if meta.get("tag") != STATE_FORMAT_TAG or meta.get("config") != self._config_key():
-                raise DEMError(f"{ck} belongs to a run with other settings; delete it or run without --resume")
             self.rows = [list(r) for r in meta["rows"]]
             self.k = int(meta["k"])
             self.ref = meta["ref"]
@@ -339,11 +346,61 @@ class ShearTest:
             self.rows.append(self._row(None, [self._stats(cf)]))
         self._write_run_json(completed=False)
 
+    def _usable_checkpoint(self):
+        """The newest checkpoint that passes its checksums and has its frames, or None.
+
+        A damaged (truncated, corrupted, other-version) checkpoint is refused with a logged
+        one-line message and deleted; the run falls back to the previous checkpoint, then to
+        the start. A sound checkpoint of other settings is an error: the user asked to resume
+        a different run.
+        """
+        candidates = [self.out / CHECKPOINT_FILE, self.out / CHECKPOINT_PREV_FILE]
+        for n, path in enumerate(candidates):
+            if not path.exists():
+                continue
+            fallback = "the previous checkpoint" if n == 0 else "the start of the test"
+            try:
+                loaded = dem_io.read_state_file(path)
+            except DEMError as exc:
+                log.warning("refused checkpoint: %s; falling back to %s", exc, fallback)
+                path.unlink(missing_ok=True)
+                continue
+            meta = loaded.metadata
+            if meta.get("tag") != STATE_FORMAT_TAG or meta.get("config") != self._config_key():
+                raise DEMError(f"{path} belongs to a run with other settings; delete it or run without --resume")
+            k = int(meta["k"])
+            missing = [j for j in range(k + 1) if not (self.out / "frames" / f"frame{j:05d}.npz").is_file()]
+            if missing:
+                log.warning("refused checkpoint %s: the frames it needs are gone (frame %d); falling back to %s",
+                            path, missing[0], fallback)
+                continue
+            return loaded
+        return None
+
     def _config_key(self) -> dict:
         return {"rate": self.rate, "x_max": self.x_max, "record_every": self.record_every, "ramp": self.ramp,
                 "phi_uw_deg": self.phi_uw_deg, "surcharge_Pa": self.surcharge_Pa, "dt": self.dt_user,
                 "threads": self.threads, "law": self.law.table().tolist(), "n": int(self.state0.discs.n),
-                "checkpoint_every": self.checkpoint_every}
+                "checkpoint_every": self.checkpoint_every, "state_sha256": self._state_digest()}
+
+    def _state_digest(self) -> str:
+        """SHA-256 of the initial state's discs, bodies and contacts (a checkpoint of another
+        specimen must not be resumed)."""
+        if getattr(self, "_digest", None) is None:
+            from dataclasses import fields
+
+            st = self.state0
+            h = hashlib.sha256()
+            for obj in (st.discs, st.contacts):
+                for f in fields(obj):
+                    h.update(f.name.encode())
+                    h.update(np.ascontiguousarray(getattr(obj, f.name)).tobytes())
+            for b in st.bodies:
+                h.update(b.name.encode())
+                for a in (b.vertices, b.position, b.velocity, [b.angle, b.omega]):
+                    h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+            self._digest = h.hexdigest()
+        return self._digest
 
     def _stats(self, cf) -> dict:
         out = network_stats(cf, self.app.shear_plane_y, self.sim.positions(), self.mu, self.sim.n_discs)
@@ -384,11 +441,14 @@ class ShearTest:
         state = self.sim.state
         meta = {"tag": STATE_FORMAT_TAG, "config": self._config_key(), "rows": self.rows, "k": self.k,
                 "ref": self.ref, "wall_s": wall}
-        dem_io.save_state(self.out / "checkpoint.npz", state, law=self.law, metadata=meta)
+        ck, prev = self.out / CHECKPOINT_FILE, self.out / CHECKPOINT_PREV_FILE
+        if ck.exists():
+            os.replace(ck, prev)  # a rename: at every instant one complete checkpoint exists
+        dem_io.save_state(ck, state, law=self.law, metadata=meta)
         # The uninterrupted run restarts from the checkpointed state exactly as a resumed one
         # does, so both rebuild their neighbour lists at the same step and sum forces in the
         # same order: the records agree bit for bit.
-        self.sim = Simulation(dem_io.read_state_file(self.out / "checkpoint.npz").state, self.law,
+        self.sim = Simulation(dem_io.read_state_file(ck).state, self.law,
                               gravity=(0.0, -self.g), dt=self.dt_user, threads=self.threads)
 
     def run(self, resume: bool = False, progress=None) -> ShearResult:
@@ -397,7 +457,8 @@ class ShearTest:
         Parameters
         ----------
         resume : bool
-            Continue from ``out_dir/checkpoint.npz`` when it exists.
+            Continue from ``out_dir/checkpoint.npz`` when it exists; a damaged one is
+            refused (logged) and the previous checkpoint, or else the start, is used.
         progress : callable, optional
             ``progress(x_m, x_max)`` after every record.
         """
@@ -451,8 +512,11 @@ class ShearTest:
         dem_io.save_state(self.out / "final_state.npz", final, law=self.law)
         _atomic_text(self.out / "summary.json", json.dumps(summary, indent=2, sort_keys=True))
         self._write_run_json(completed=True, wall=wall, summary=summary)
+        # checkpoints first: a run killed here restarts from the start, not from a
+        # checkpoint whose frames are gone
+        for name in (CHECKPOINT_FILE, CHECKPOINT_PREV_FILE):
+            (self.out / name).unlink(missing_ok=True)
         shutil.rmtree(self.out / "frames", ignore_errors=True)
-        (self.out / "checkpoint.npz").unlink(missing_ok=True)
         return ShearResult(rec, summary, snaps, final)
 
     def _snapshots(self, rec: dict) -> dict:

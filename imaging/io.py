@@ -39,8 +39,127 @@ _SIGNATURES = (
 )
 
 
+#: Largest photo accepted, in pixels (width x height). The largest camera sensors in use
+#: have 100-150 megapixels; 250 MP admits any of them while refusing a decompression bomb
+#: before it is decoded (a 250 MP RGB photo is 750 MB, and detection keeps several float32
+#: copies of it). OpenCV's own limit is 2^30 pixels (CV_IO_MAX_IMAGE_PIXELS).
+MAX_PHOTO_PIXELS = 250_000_000
+
+
 def _looks_like_image(head: bytes) -> bool:
     return any(head.startswith(sig) for sig in _SIGNATURES)
+
+
+def image_size(data: bytes) -> tuple[int, int] | None:
+    """Width and height in pixels read from an image file's header, without decoding it.
+
+    Parameters
+    ----------
+    data : bytes
+        The file's content (at least its header).
+
+    Returns
+    -------
+    (int, int) or None
+        ``(width, height)`` for PNG, JPEG, TIFF/BigTIFF, BMP, PNM and WebP; None where the
+        header is not understood (the size is then checked after decoding).
+    """
+    try:
+        if data.startswith(b"\x89PNG\r\n\x1a\n") and data[12:16] == b"IHDR":
+            return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+        if data.startswith(b"\xff\xd8"):
+            return _jpeg_size(data)
+        if data[:4] in (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+"):
+            return _tiff_size(data)
+        if data.startswith(b"BM") and len(data) >= 26:
+            if int.from_bytes(data[14:18], "little") == 12:  # OS/2 core header: 16-bit sizes
+                return int.from_bytes(data[18:20], "little"), int.from_bytes(data[20:22], "little")
+            w = int.from_bytes(data[18:22], "little", signed=True)
+            h = int.from_bytes(data[22:26], "little", signed=True)
+            return abs(w), abs(h)  # a negative height means top-down rows
+        if data[:1] == b"P" and data[1:2] in b"123456":
+            return _pnm_size(data)
+        if data.startswith(b"RIFF") and data[8:12] == b"WEBP":
+            return _webp_size(data)
+    except (IndexError, ValueError):
+        return None
+    return None
+
+
+def _jpeg_size(data: bytes) -> tuple[int, int] | None:
+    i = 2
+    n = len(data)
+    while i + 4 <= n:
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0x01, 0xD8) or 0xD0 <= marker <= 0xD7:  # no length field
+            i += 2
+            continue
+        length = int.from_bytes(data[i + 2:i + 4], "big")
+        # SOF0..SOF15 carry the frame size; C4 (DHT), C8 (JPG), CC (DAC) are not frames
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            h = int.from_bytes(data[i + 5:i + 7], "big")
+            w = int.from_bytes(data[i + 7:i + 9], "big")
+            return w, h
+        if marker in (0xD9, 0xDA):  # end of image / start of scan before any frame header
+            return None
+        i += 2 + length
+    return None
+
+
+def _tiff_size(data: bytes) -> tuple[int, int] | None:
+    order = "little" if data[:2] == b"II" else "big"
+    big = data[2:4] in (b"+\x00", b"\x00+")
+    u = lambda a, b: int.from_bytes(data[a:b], order)  # noqa: E731 - a local reader
+    ifd = u(8, 16) if big else u(4, 8)
+    count = u(ifd, ifd + 8) if big else u(ifd, ifd + 2)
+    start, size = (ifd + 8, 20) if big else (ifd + 2, 12)
+    dims = {}
+    for k in range(min(count, 4096)):
+        e = start + k * size
+        tag, typ = u(e, e + 2), u(e + 2, e + 4)
+        if tag in (256, 257):  # ImageWidth, ImageLength; SHORT (3) or LONG (4) or LONG8 (16)
+            v = e + (12 if big else 8)
+            width = {3: 2, 4: 4, 16: 8}.get(typ)
+            if width is None:
+                return None
+            dims[tag] = u(v, v + width)
+        if len(dims) == 2:
+            return dims[256], dims[257]
+    return None
+
+
+def _pnm_size(data: bytes) -> tuple[int, int] | None:
+    tokens = []
+    for line in data[2:512].split(b"\n"):
+        line = line.split(b"#", 1)[0]
+        tokens += line.split()
+        if len(tokens) >= 2:
+            return int(tokens[0]), int(tokens[1])
+    return None
+
+
+def _webp_size(data: bytes) -> tuple[int, int] | None:
+    kind = data[12:16]
+    if kind == b"VP8X":
+        return 1 + int.from_bytes(data[24:27], "little"), 1 + int.from_bytes(data[27:30], "little")
+    if kind == b"VP8L":
+        bits = int.from_bytes(data[21:25], "little")
+        return 1 + (bits & 0x3FFF), 1 + ((bits >> 14) & 0x3FFF)
+    if kind == b"VP8 ":
+        return int.from_bytes(data[26:28], "little") & 0x3FFF, int.from_bytes(data[28:30], "little") & 0x3FFF
+    return None
+
+
+def _check_pixels(p: Path, width: int, height: int) -> None:
+    if width * height > MAX_PHOTO_PIXELS:
+        raise ImagingError(
+            f"photo {p} is {width}x{height} px ({width * height / 1e6:.0f} megapixels), over the limit of "
+            f"{MAX_PHOTO_PIXELS / 1e6:.0f} megapixels; downscale or crop it (a rod needs only ~20 px across)")
 
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
@@ -75,11 +194,21 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
         raise ImagingError(f"photo file is empty: {p}")
     if not _looks_like_image(data[:16]):
         raise ImagingError(f"not an image file (unknown format): {p}; give a PNG, JPEG or TIFF photo")
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    size = image_size(data)
+    if size is not None:  # refused before decoding: the header alone says how big it is
+        _check_pixels(p, *size)
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:  # OpenCV asserts on its own pixel limit rather than returning None
+        if "CV_IO_MAX_IMAGE_PIXELS" in str(exc):
+            raise ImagingError(f"photo {p} is over OpenCV's limit of {2**30 / 1e6:.0f} megapixels and over this "
+                               f"toolkit's {MAX_PHOTO_PIXELS / 1e6:.0f}; downscale or crop it") from None
+        img = None
     if img is None:
         img = _read_with_pillow(data)
     if img is None or img.size == 0:
         raise ImagingError(f"cannot decode photo {p}: the file is damaged or truncated")
+    _check_pixels(p, img.shape[1], img.shape[0])
     if img.ndim == 3:
         if img.shape[2] == 1:
             img = img[:, :, 0]

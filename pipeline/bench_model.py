@@ -28,6 +28,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=None, help="keep the outputs here (default: a temporary folder)")
     args = p.parse_args(argv)
     from imaging.packing import bidisperse_packing
+    from pipeline.stages import write_text
 
     sets = [f"run.threads={args.threads}", f"test.x_max_m={args.x_max_cm / 100}"]
     if args.rate:
@@ -38,11 +39,11 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     pk = bidisperse_packing(width_m=cfg["apparatus"]["width_m"], height_m=0.10, rng=args.seed)
     csv = out / "particles.csv"
-    with open(csv, "w") as fh:
-        fh.write("id,x_m,y_m,r_m,size_class,marker_deg\n")
-        for k in range(len(pk.r_m)):
-            fh.write(f"{k},{float(pk.xy_m[k, 0])!r},{float(pk.xy_m[k, 1])!r},{float(pk.r_m[k])!r},"
-                     f"{int(pk.size_class[k])},\n")
+    lines = ["id,x_m,y_m,r_m,size_class,marker_deg"]
+    for k in range(len(pk.r_m)):
+        lines.append(f"{k},{float(pk.xy_m[k, 0])!r},{float(pk.xy_m[k, 1])!r},{float(pk.r_m[k])!r},"
+                     f"{int(pk.size_class[k])},")
+    write_text(csv, "\n".join(lines) + "\n")
     t_pack = time.perf_counter() - t0
     t1 = time.perf_counter()
     with progress_bar("settling", total=1.0, unit="of max time") as bar:

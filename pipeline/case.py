@@ -40,6 +40,7 @@ class Field:
     hi: float | None = None  # inclusive upper bound for numbers
     lo_open: bool = False  # lower bound excluded
     choices: tuple[str, ...] | None = None
+    lengths: tuple[int, ...] | None = None  # admissible list lengths ("floats")
 
 
 def _f(default, doc, lo=None, hi=None, lo_open=False, optional=False):
@@ -55,8 +56,10 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "px_per_cm": _f(None, "image scale [px/cm]; None = measure from apparatus.width_m", lo=1.0, hi=1000.0, optional=True),
         "diameters_cm": Field([0.5, 0.9], "floats", "nominal rod diameters [cm] (the paper's 0.5 and 0.9 cm)", lo=0.01, hi=100.0),
         "free_sizes": Field(False, "bool", "detect rods of any size instead of snapping to diameters_cm"),
-        "distortion": Field([0.0, 0.0], "floats", "radial lens coefficients k1, k2 (imaging.lens model; k1 < 0 = barrel)", lo=-1.0, hi=1.0),
-        "roi_px": Field(None, "floats", "specimen region x0, y0, x1, y1 [px]; None = find the box interior", optional=True),
+        "distortion": Field([0.0, 0.0], "floats", "radial lens coefficients k1, k2 (imaging.lens model; k1 < 0 = barrel)", lo=-1.0, hi=1.0,
+                            lengths=(1, 2)),
+        "roi_px": Field(None, "floats", "specimen region x0, y0, x1, y1 [px]; None = find the box interior", optional=True,
+                        lengths=(4,)),
     },
     "apparatus": {
         "width_m": _f(0.20, "inner width of the shear box [m]", lo=0.0, hi=10.0, lo_open=True),
@@ -114,9 +117,23 @@ def _all_keys() -> list[str]:
     return [f"{s}.{k}" for s, keys in SCHEMA.items() for k in keys]
 
 
+def _show(value: Any) -> str:
+    """A value as the user wrote it in TOML (true, "text", [1, 2]), with its kind where that helps."""
+    if isinstance(value, bool):
+        return f"{str(value).lower()} (a boolean)"
+    if isinstance(value, str):
+        return f"the string {value!r}" if value else "an empty string"
+    if isinstance(value, list):
+        return f"the list {value!r}"
+    if isinstance(value, Mapping):
+        return f"the table {dict(value)!r}"
+    return repr(value) if isinstance(value, (int, float)) else f"{value!s} ({type(value).__name__})"
+
+
 def _check_number(where: str, value: Any, field: Field, integer: bool) -> float | int:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{where} must be a number, got {value!r}")
+        hint = " (write it without quotes)" if isinstance(value, str) and _is_number(value) else ""
+        raise ConfigError(f"{where} must be a number, got {_show(value)}{hint}")
     if integer and not float(value).is_integer():
         raise ConfigError(f"{where} must be a whole number, got {value!r}")
     value = int(value) if integer else float(value)
@@ -128,6 +145,14 @@ def _check_number(where: str, value: Any, field: Field, integer: bool) -> float 
     if field.hi is not None and value > field.hi:
         raise ConfigError(f"{where} = {value!r} is out of range: it must be <= {field.hi:g} ({field.doc})")
     return value
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _coerce(where: str, value: Any, field: Field) -> Any:
@@ -142,11 +167,11 @@ def _coerce(where: str, value: Any, field: Field) -> Any:
         return _check_number(where, value, field, integer=True)
     if kind == "bool":
         if not isinstance(value, bool):
-            raise ConfigError(f"{where} must be true or false, got {value!r}")
+            raise ConfigError(f"{where} must be true or false, got {_show(value)}")
         return value
     if kind == "str":
         if not isinstance(value, str):
-            raise ConfigError(f"{where} must be a string, got {value!r}")
+            raise ConfigError(f"{where} must be a string in quotes, got {_show(value)}")
         if field.choices and value not in field.choices:
             raise ConfigError(f"{where} = {value!r} is not known{_nearest(value, field.choices)}")
         return value
@@ -154,9 +179,12 @@ def _coerce(where: str, value: Any, field: Field) -> Any:
         if kind == "float_or_floats" and not isinstance(value, list):
             return _check_number(where, value, field, integer=False)
         if not isinstance(value, list):
-            raise ConfigError(f"{where} must be a list of numbers, e.g. [0.5, 0.9], got {value!r}")
+            raise ConfigError(f"{where} must be a list of numbers, e.g. [0.5, 0.9], got {_show(value)}")
         if not value:
             raise ConfigError(f"{where} may not be an empty list ({field.doc})")
+        if field.lengths and len(value) not in field.lengths:
+            n = " or ".join(str(k) for k in field.lengths)
+            raise ConfigError(f"{where} takes {n} numbers ({field.doc}), got {len(value)}")
         return [_check_number(f"{where}[{i}]", v, field, integer=False) for i, v in enumerate(value)]
     if kind == "table_list":
         return _coerce_photo_list(where, value)
@@ -246,7 +274,9 @@ def load_config(path: str | Path | None = None, overrides: Iterable[str] | Mappi
             raise ConfigError(f"{path} is not valid TOML: {exc}") from None
         for section, table in data.items():
             if not isinstance(table, Mapping):
-                raise ConfigError(f"'{section}' in {path} must be a [section] table{_nearest(section, SCHEMA)}")
+                hint = (f": write [{section}] on a line of its own and its keys below it" if section in SCHEMA
+                        else _nearest(section, SCHEMA))
+                raise ConfigError(f"'{section}' in {path} must be a [section] table{hint}")
             for key, value in table.items():
                 _apply(cfg, section, key, value, str(path))
     if overrides:
@@ -273,6 +303,41 @@ def _check_consistency(cfg: dict) -> None:
         raise ConfigError("apparatus.plate_clearance_m leaves no loading plate inside the box; use a smaller clearance")
     if cfg["test"]["record_every_m"] > cfg["test"]["x_max_m"]:
         raise ConfigError("test.record_every_m is larger than test.x_max_m: nothing would be recorded; use a smaller interval")
+
+
+def case_path(case_dir, name: str, what: str = "file") -> Path:
+    """The path of a file that a case file names: relative to the case folder and inside it.
+
+    Photos (and any other file a case names) are read from inside the case folder only:
+    ``..`` that climbs out of it, an absolute path elsewhere, or a symbolic link leading
+    out are refused, so a case folder handed over by someone else reads nothing else.
+
+    Parameters
+    ----------
+    case_dir : str or Path
+        The case folder.
+    name : str
+        The name as written in ``case.toml``.
+    what : str
+        What the file is, for the message.
+
+    Returns
+    -------
+    Path
+        ``case_dir / name`` (not resolved).
+
+    Raises
+    ------
+    pipeline.errors.ConfigError
+        The name leads outside the case folder.
+    """
+    case = Path(case_dir)
+    root = case.resolve()
+    target = (case / name).resolve()
+    if target == root or root not in target.parents:
+        raise ConfigError(f"{what} {name!r} lies outside the case folder {case}; put it inside the folder and "
+                          "name it relative to it")
+    return case / name
 
 
 def friction_angles(cfg: Mapping) -> list[float]:

@@ -61,18 +61,30 @@ def main(argv: list[str] | None = None) -> int:
     except (ImagingError, DEMError, ConfigError) as exc:
         print(f"rodshear {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USER_ERROR
+    except OSError as exc:
+        if exc.filename is None:  # not about a path the user gave: treat as a bug below
+            return _internal_error(args, exc)
+        # a path that cannot be read or written (permissions, a file where a folder is
+        # needed, a full disk): the user's environment, not a bug
+        print(f"rodshear {args.command}: error: cannot use {exc.filename}: {exc.strerror or exc}; "
+              "check the path and its permissions", file=sys.stderr)
+        return EXIT_USER_ERROR
     except KeyboardInterrupt:
         print(f"rodshear {args.command}: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # a bug, not bad input: say so in one line unless --debug
-        if args.debug:
-            raise
-        print(
-            f"rodshear {args.command}: internal error: {type(exc).__name__}: {exc} "
-            "(re-run with --debug for the traceback and please report it)",
-            file=sys.stderr,
-        )
-        return 1
+        return _internal_error(args, exc)
+
+
+def _internal_error(args, exc: Exception) -> int:
+    if args.debug:
+        raise exc
+    print(
+        f"rodshear {args.command}: internal error: {type(exc).__name__}: {exc} "
+        "(re-run with --debug for the traceback and please report it)",
+        file=sys.stderr,
+    )
+    return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -28,7 +28,8 @@ def run(args) -> int:
     from pipeline.run_case import run_case
 
     case = Path(args.case) if args.case else SAMPLE_CASE
-    out = Path(args.out) if args.out else Path("out") / case.name
+    # the resolved name: "rodshear run .." must not write into out/.. (the current folder)
+    out = Path(args.out) if args.out else Path("out") / (case.resolve().name or "case")
 
     def bars(name, total, unit):
         return progress_bar(name, total=total, unit=unit, enabled=not args.quiet)

@@ -78,8 +78,10 @@ def run(args) -> int:
         during = cfg["photos"]["during"]
         if not during:
             raise ConfigError("no later photo: give AFTER on the command line or [[photos.during]] in the case file")
+        from pipeline.case import case_path
+
         base = Path(args.meta).parent if args.meta else Path(".")
-        afters = [str(base / d["file"]) for d in during]
+        afters = [str(case_path(base, d["file"], "photo")) for d in during]
         shifts_m = [d["x_m"] for d in during]
     before = read_image(args.before)
     if args.particles:

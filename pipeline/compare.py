@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -139,13 +138,16 @@ def metrics_rows(table: dict, x_m: float) -> list[dict]:
 
 
 def _write_csv(path: Path, columns, rows) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(columns)
-        for row in rows:
-            w.writerow([f"{v:.9g}" if isinstance(v, (float, np.floating)) else v for v in row])
-    os.replace(tmp, path)
+    from pipeline.stages import atomic_write
+
+    def write(tmp):
+        with open(tmp, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(columns)
+            for row in rows:
+                w.writerow([f"{v:.9g}" if isinstance(v, (float, np.floating)) else v for v in row])
+
+    atomic_write(path, write)
 
 
 def write_table(path, table: dict) -> None:

@@ -1510,16 +1510,16 @@ def save_figure(fig: Figure, path_without_suffix, vector: bool = False, dpi: int
     base = Path(path_without_suffix)
     base.parent.mkdir(parents=True, exist_ok=True)
     out = []
+    from pipeline.stages import atomic_write
+
     for fmt in ("png", "svg") if vector else ("png",):
         final = base.with_name(base.name + f".{fmt}")
-        tmp = base.with_name(f".{base.name}.{os.getpid()}.tmp.{fmt}")
-        try:
+
+        def write(tmp, fmt=fmt):
             with style():
                 fig.savefig(tmp, format=fmt, dpi=dpi, facecolor="white", metadata=_metadata(fmt))
-            os.replace(tmp, final)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+
+        atomic_write(final, write)
         out.append(final)
     return out
 

@@ -106,20 +106,27 @@ def _provenance(stage: str, cfg: dict, completed: bool, **extra) -> dict:
             "versions": versions(), "git_revision": git_revision(), **extra}
 
 
+def _output_folder(out_dir) -> Path:
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"output path {out} is a file; give a folder for -o")
+    return out
+
+
 def run_settle(particles_csv, out_dir, cfg: dict, progress=None) -> dict:
     """Settle the rods of a particle table; write ``state.npz``, ``settle_report.json``, ``run.json``.
 
     Returns the settling report. On failure to reach equilibrium the last state is saved
     as ``unsettled_state.npz`` and the error is re-raised.
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = _output_folder(out_dir)
     t0 = time.perf_counter()
     table = read_particle_table(particles_csv)
     r = model_radii(table, cfg)
     xy = np.column_stack([table["x_m"], table["y_m"]])
     app = apparatus(cfg, specimen_top_m=float(np.max(xy[:, 1] + r)))
     law = contact_law(cfg)
+    out.mkdir(parents=True, exist_ok=True)  # only once the inputs have passed their checks
     write_json(out / "run.json", _provenance("settle", cfg, False))
     ids = table["id"].astype(np.int64) if "id" in table else None
     theta = None
@@ -152,6 +159,7 @@ def run_settle(particles_csv, out_dir, cfg: dict, progress=None) -> dict:
 def run_shear(settled_dir, out_dir, cfg: dict, phi_mu_deg: float | None = None, resume: bool = False,
               progress=None) -> dict:
     """Run the direct shear test on a settled state; returns the test summary."""
+    _output_folder(out_dir)
     settled = Path(settled_dir)
     path = settled / "state.npz" if settled.is_dir() else settled
     if not path.is_file():

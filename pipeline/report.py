@@ -435,15 +435,9 @@ def write_report(out_dir, *, title: str = "rodshear report", figures=None, summa
         parts.append("<p>No timings were given.</p>")
     parts += ["</body>", "</html>"]
     text = "\n".join(parts) + "\n"
-    path = out_dir / filename
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    from pipeline.stages import write_text
+
+    return write_text(out_dir / filename, text)
 
 
 def _json(path) -> dict:

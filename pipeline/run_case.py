@@ -13,6 +13,13 @@ Stages and their folders under ``OUT``::
 
 A stage whose inputs and settings are unchanged is skipped (:mod:`pipeline.stages`);
 ``force`` redoes every stage; an interrupted shear stage resumes from its checkpoint.
+
+Killed at any moment (even ``kill -9``), the same command again gives the outputs of an
+uninterrupted run, byte for byte (wall-clock times and ``report.html``'s date aside): every
+file is written atomically, a stage that was running is redone (settling, tracking, ...) or
+resumed (shearing, from its last sound checkpoint), the temporaries of a killed writer are
+removed when its stage runs again, and the worker processes die with the parent, so no
+orphan writes into the folders the next run uses (``tests/test_survival.py``).
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ import numpy as np
 
 from imaging.errors import ImagingError
 from pipeline import compare as cmp
-from pipeline.case import friction_angles, load_config
+from pipeline.case import case_path, friction_angles, load_config
 from pipeline.errors import ConfigError
 from pipeline.stages import StageResult, run_stage
 
@@ -69,9 +76,7 @@ def load_case(case_dir, overrides=None) -> tuple[dict, Path]:
     if not before:
         raise ConfigError(f"{toml} names no photo: set [photos] before = \"<photo before shearing>\"")
     for name in [before] + [p["file"] for p in cfg["photos"]["during"]]:
-        path = (case / name).resolve()
-        if case.resolve() not in path.parents and path.parent != case.resolve():
-            raise ConfigError(f"photo {name!r} lies outside the case folder; photos must be inside {case}")
+        path = case_path(case, name, "photo")
         if not path.is_file():
             raise ConfigError(f"photo listed in case.toml not found: {case / name}")
     xs = [p["x_m"] for p in cfg["photos"]["during"]]
@@ -126,13 +131,15 @@ def run_case(case_dir, out_dir, overrides=None, force: bool = False, vector: boo
     t0 = time.perf_counter()
     cfg, case = load_case(case_dir, overrides)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"output path {out} is a file; give a folder for -o")
     bars = progress_factory or _no_progress
     stages: list[StageResult] = []
     warnings: list[str] = []
     photo_before = case / cfg["photos"]["before"]
     during = sorted(cfg["photos"]["during"], key=lambda p: p["x_m"])
     check_photo_sizes(photo_before, [case / p["file"] for p in during])
+    out.mkdir(parents=True, exist_ok=True)  # only once every input has passed its checks
 
     # ---- detection
     img_cfg = {"imaging": cfg["imaging"], "width_m": cfg["apparatus"]["width_m"]}
@@ -189,7 +196,7 @@ def run_case(case_dir, out_dir, overrides=None, force: bool = False, vector: boo
         return _figures_and_report(case, cfg, out, phis, during, folder, vector, warnings, stages)
 
     stages.append(run_stage("figures", out / "figures", fig_inputs, {"vector": vector, "warnings": warnings},
-                            do_figures, force))
+                            do_figures, force, outputs=["../report.html"]))
     summary = {
         "case": str(case), "out": str(out), "wall_time_s": time.perf_counter() - t0, "warnings": warnings,
         "stages": [{"name": s.name, "status": s.status, "wall_time_s": s.wall_time_s, "folder": str(s.folder)}
@@ -203,7 +210,11 @@ def run_case(case_dir, out_dir, overrides=None, force: bool = False, vector: boo
 
 
 def _model_chains_parallel(jobs: list, workers: int, bars) -> list[StageResult]:
-    """Run the friction angles' model chains in worker processes, relaying their progress."""
+    """Run the friction angles' model chains in worker processes, relaying their progress.
+
+    The workers die with this process (:func:`_worker_init`): after a ``kill -9`` no orphan
+    keeps writing into the stage folders that the next run resumes from.
+    """
     import contextlib
     import multiprocessing
     import queue
@@ -211,14 +222,14 @@ def _model_chains_parallel(jobs: list, workers: int, bars) -> list[StageResult]:
 
     log.info("model stages of %d friction angles in %d processes", len(jobs), workers)
     ctx = multiprocessing.get_context("spawn")
-    with ctx.Manager() as manager, contextlib.ExitStack() as open_bars:
-        q = manager.Queue()
+    q = ctx.Queue()
+    with contextlib.ExitStack() as open_bars:
         shown: dict = {}
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = [pool.submit(_model_chain, job, None, q) for job in jobs]
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                                 initargs=(q, os.getpid(), _log_level())) as pool:
+            futures = [pool.submit(_model_chain_in_worker, job) for job in jobs]
             pending = set(futures)
-            while pending:
-                _, pending = wait(pending, timeout=0.5)
+            while True:
                 while True:
                     try:
                         name, total, unit, value = q.get_nowait()
@@ -227,7 +238,60 @@ def _model_chains_parallel(jobs: list, workers: int, bars) -> list[StageResult]:
                     if name not in shown:
                         shown[name] = open_bars.enter_context(bars(name, total, unit))
                     shown[name].to(value)
+                if not pending:
+                    break
+                _, pending = wait(pending, timeout=0.5)
             return [st for f in futures for st in f.result()]
+
+
+#: The progress queue of a model worker process (set by :func:`_worker_init`).
+_WORKER_QUEUE = None
+#: How often a worker checks that its parent is alive, s (where the kernel cannot tell it).
+PARENT_POLL_S = 0.2
+
+
+def _log_level() -> int | None:
+    """The parent's log level if it logs anywhere (the CLI does), for its workers."""
+    root = logging.getLogger()
+    return root.getEffectiveLevel() if root.handlers else None
+
+
+def _worker_init(progress_queue, parent_pid: int, log_level: int | None = None) -> None:
+    """Initialise a model worker: keep its progress queue, log like the parent (to the same
+    stderr), and tie its life to the parent's."""
+    global _WORKER_QUEUE
+    _WORKER_QUEUE = progress_queue
+    if log_level is not None:
+        logging.basicConfig(level=log_level, format="%(levelname)s: %(message)s")
+    _die_with_parent(parent_pid)
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """End this process as soon as ``parent_pid`` is gone (a SIGKILLed parent cannot stop its
+    pool). On Linux the kernel sends SIGKILL at the parent's death (PR_SET_PDEATHSIG);
+    elsewhere, and as a back-up, a daemon thread polls the parent id."""
+    import signal
+    import threading
+
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError, TypeError):  # not Linux
+        pass
+    if os.getppid() != parent_pid:  # the parent died before we got here
+        os._exit(1)
+
+    def watch():
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="rodshear-parent-watch", daemon=True).start()
+
+
+def _model_chain_in_worker(job) -> list[StageResult]:
+    return _model_chain(job, None, _WORKER_QUEUE)
 
 
 class _QueueBars:
@@ -276,9 +340,37 @@ def _model_chain(job, bars=None, progress_queue=None) -> list[StageResult]:
 
     shear_settings = {k: sc[k] for k in ("material", "test")}
     shear_settings["run"] = settle_settings["run"]
-    chain.append(run_stage(f"shear_{tag}", out / f"shear_{tag}", [out / f"settle_{tag}" / "state.npz"],
-                           shear_settings, do_shear, force, outputs=["timeseries.csv", "summary.json"]))
+    shear_inputs = [out / f"settle_{tag}" / "state.npz"]
+    _drop_foreign_checkpoints(out / f"shear_{tag}", shear_inputs, shear_settings, force)
+    # every file a later stage reads: a stage is redone if one of them has gone
+    snaps = ["A", "C"] + [photo_tag(x) for x in sc["test"]["snapshots_m"]]
+    chain.append(run_stage(f"shear_{tag}", out / f"shear_{tag}", shear_inputs, shear_settings, do_shear, force,
+                           outputs=["timeseries.csv", "summary.json", "final_state.npz"]
+                           + [f"snapshots/{n}.npz" for n in snaps]))
     return chain
+
+
+def _drop_foreign_checkpoints(folder: Path, inputs: list, settings: dict, force: bool) -> None:
+    """Delete the shear checkpoints of a folder unless they belong to this very stage: the
+    interrupted stage had the key the stage has now. A changed input or setting, or
+    ``force``, starts the test afresh instead of resuming another run's checkpoint."""
+    from dem.shear import CHECKPOINT_FILE, CHECKPOINT_PREV_FILE
+    from pipeline.stages import STAGE_FILE, stage_key
+
+    files = [folder / CHECKPOINT_FILE, folder / CHECKPOINT_PREV_FILE]
+    if not any(f.exists() for f in files):
+        return
+    same = False
+    if not force and (folder / STAGE_FILE).is_file():
+        try:
+            old = json.loads((folder / STAGE_FILE).read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            old = {}
+        same = old.get("key") == stage_key(inputs, settings)
+    if not same:
+        log.info("%s: checkpoints of another run removed; the shear test starts afresh", folder)
+        for f in files:
+            f.unlink(missing_ok=True)
 
 
 def _no_progress(name, total, unit):

@@ -11,7 +11,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,11 +50,35 @@ def stage_key(inputs: Iterable[Path], settings: dict) -> str:
     return h.hexdigest()
 
 
+def atomic_write(path, write) -> Path:
+    """The pipeline's atomic writer: ``write(tmp_path)`` on a temporary file next to ``path``
+    (``.<name>.<random>.tmp``), flushed to disk, then renamed over ``path``; on any failure
+    the temporary is removed and an existing ``path`` is left as it was.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file to write (its folder is created if missing).
+    write : callable
+        ``write(tmp_path)`` writes the whole content to ``tmp_path``.
+    """
+    from dem.io import atomic_write as _dem_atomic_write
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _dem_atomic_write(path, write)
+    return path
+
+
+def write_text(path, text: str) -> Path:
+    """Write a UTF-8 text file atomically (see :func:`atomic_write`)."""
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+
+
 def write_json(path: Path, data: dict) -> None:
     """Write ``data`` as indented JSON, atomically (temporary name, then rename)."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=str), encoding="utf-8")
-    os.replace(tmp, path)
+    text = json.dumps(data, indent=2, sort_keys=True, default=str)
+    write_text(path, text)
 
 
 @dataclass
@@ -106,6 +129,9 @@ def run_stage(name: str, folder: Path, inputs: Iterable[Path], settings: dict, f
             log.info("%s: up to date, skipped", name)
             return StageResult(name, folder, "skipped", old.get("wall_time_s", 0.0), old.get("value"), outputs)
     folder.mkdir(parents=True, exist_ok=True)
+    from dem.io import remove_temporaries
+
+    remove_temporaries(folder)  # half-written files of a run that was killed in this stage
     write_json(record, {"stage": name, "key": key, "completed": False, "started": time.time()})
     t0 = time.perf_counter()
     value = fn(folder)

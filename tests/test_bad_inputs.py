@@ -1,0 +1,363 @@
+"""Bad input through the command line (issue 7): one line on stderr, exit code 2, nothing
+half-written.
+
+Each case builds its input in a fresh folder and returns the command line and the output
+paths that must not exist afterwards; the test runs ``pipeline.cli.main`` in-process. The
+README's table of bad inputs lists these cases and the older ones of test_detect_cli.py,
+test_settle_shear.py, test_pipeline_e2e.py, test_case.py and test_dem_io.py.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dem import io as dem_io
+from dem.apparatus import Apparatus
+from dem.settle import build_specimen
+from imaging.io import MAX_PHOTO_PIXELS, image_size, write_image_atomic
+from pipeline.cli import main
+
+SIDE = 20_000  # a 20000 x 20000 px photo: 400 megapixels, over the 250 MP limit
+
+
+# ---------------------------------------------------------------------------- inputs
+def _png_header(w: int, h: int) -> bytes:
+    """A PNG whose header claims w x h px (its data is a single row: a decompression bomb's
+    promise, refused before any decoding)."""
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(b"\0" * (3 * 64 + 1))) + chunk(b"IEND", b""))
+
+
+def _jpeg_header(w: int, h: int) -> bytes:
+    app0 = b"\xff\xe0" + struct.pack(">H", 16) + b"JFIF\x00\x01\x01\x00\x00\x01\x00\x01\x00\x00"
+    sof0 = b"\xff\xc0" + struct.pack(">HBHHB", 11, 8, h, w, 1) + b"\x01\x11\x00"
+    return b"\xff\xd8" + app0 + sof0 + b"\xff\xd9"
+
+
+def _tiff_header(w: int, h: int) -> bytes:
+    entries = [(256, 4, 1, w), (257, 4, 1, h), (258, 3, 1, 8), (259, 3, 1, 1), (262, 3, 1, 1)]
+    ifd = struct.pack("<H", len(entries)) + b"".join(struct.pack("<HHII", *e) for e in entries) + b"\0\0\0\0"
+    return b"II*\x00" + struct.pack("<I", 8) + ifd
+
+
+def _bmp_header(w: int, h: int) -> bytes:
+    info = struct.pack("<IiiHHIIiiII", 40, w, -h, 1, 24, 0, 0, 2835, 2835, 0, 0)
+    return b"BM" + struct.pack("<IHHI", 14 + len(info), 0, 0, 14 + len(info)) + info
+
+
+def _photo(path: Path, w: int = 64, h: int = 48) -> Path:
+    write_image_atomic(path, np.full((h, w, 3), 90, np.uint8))
+    return path
+
+
+def _case(tmp: Path, toml: str, photos=("before.png",)) -> Path:
+    case = tmp / "case"
+    case.mkdir()
+    for name in photos:
+        _photo(case / name)
+    (case / "case.toml").write_text(toml, encoding="utf-8")
+    return case
+
+
+def _state(path: Path, apparatus_record: bool = True) -> Path:
+    app = Apparatus(width=0.05, lower_depth=0.02, upper_height=0.03)
+    state, _ = build_specimen(np.array([[0.01, 0.003], [0.03, 0.003]]), np.array([0.0025, 0.0025]), app,
+                              surcharge_Pa=49e3)
+    meta = {"apparatus": {"width": 0.05, "lower_depth": 0.02, "upper_height": 0.03}} if apparatus_record else {}
+    dem_io.save_state(path, state, metadata=meta)
+    return path
+
+
+# ---------------------------------------------------------------------------- cases
+def _big_photo(header):
+    def build(tmp):
+        photo = tmp / "huge.img"
+        photo.write_bytes(header(SIDE, SIDE))
+        out = tmp / "p.csv"
+        return ["detect", str(photo), "-o", str(out)], [out]
+    return build
+
+
+def _big_photo_in_case(tmp):
+    case = _case(tmp, '[photos]\nbefore = "before.png"\n', photos=())
+    (case / "before.png").write_bytes(_png_header(SIDE, SIDE))
+    out = tmp / "out"
+    return ["run", str(case), "-o", str(out), "--quiet"], [out]
+
+
+def _toml_in_run(snippet):
+    def build(tmp):
+        case = _case(tmp, snippet + '\n[photos]\nbefore = "before.png"\n')
+        out = tmp / "out"
+        return ["run", str(case), "-o", str(out), "--quiet"], [out]
+    return build
+
+
+def _toml_in_settle(snippet):
+    def build(tmp):
+        meta = tmp / "case.toml"
+        meta.write_text(snippet, encoding="utf-8")
+        table = tmp / "particles.csv"
+        table.write_text("id,x_m,y_m,r_m,size_class\n0,0.05,0.01,0.0025,0\n")
+        out = tmp / "settled"
+        return ["settle", str(table), "-o", str(out), "--meta", str(meta), "--quiet"], [out]
+    return build
+
+
+def _outside(kind):
+    def build(tmp):
+        elsewhere = tmp / "elsewhere"
+        elsewhere.mkdir()
+        _photo(elsewhere / "x.png")
+        case = tmp / "case"
+        case.mkdir()
+        _photo(case / "before.png")
+        extra = []
+        if kind == "dotdot":
+            toml = '[photos]\nbefore = "../elsewhere/x.png"\n'
+        elif kind == "absolute":
+            toml = f'[photos]\nbefore = "{(elsewhere / "x.png").as_posix()}"\n'
+        elif kind == "symlink":
+            os.symlink(elsewhere / "x.png", case / "link.png")
+            toml = '[photos]\nbefore = "link.png"\n'
+        elif kind == "during":
+            toml = '[photos]\nbefore = "before.png"\n[[photos.during]]\nfile = "../elsewhere/x.png"\nx_m = 0.004\n'
+        else:  # --set
+            toml = '[photos]\nbefore = "before.png"\n'
+            extra = ["--set", "photos.before=../elsewhere/x.png"]
+        (case / "case.toml").write_text(toml, encoding="utf-8")
+        out = tmp / "out"
+        return ["run", str(case), "-o", str(out), "--quiet", *extra], [out]
+    return build
+
+
+def _outside_track(tmp):
+    _photo(tmp / "x.png")
+    case = tmp / "case"
+    case.mkdir()
+    _photo(case / "before.png")
+    (case / "case.toml").write_text('[[photos.during]]\nfile = "../x.png"\nx_m = 0.004\n', encoding="utf-8")
+    out = tmp / "tracks.csv"
+    return ["track", str(case / "before.png"), "-o", str(out), "--meta", str(case / "case.toml"), "--quiet"], [out]
+
+
+def _state_case(kind):
+    def build(tmp):
+        path = tmp / "state.npz"
+        if kind == "version":
+            saved = dem_io.STATE_FORMAT_VERSION
+            dem_io.STATE_FORMAT_VERSION = saved + 1
+            try:
+                _state(path)
+            finally:
+                dem_io.STATE_FORMAT_VERSION = saved
+        elif kind == "plain_npz":
+            np.savez(path, xy=np.zeros((3, 2)))
+        elif kind == "pickle_npz":
+            np.save(tmp / "obj.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
+            path = tmp / "obj.npy"
+        elif kind == "text":
+            path.write_text("x,y\n0,0\n")
+        elif kind == "no_apparatus":
+            _state(path, apparatus_record=False)
+        else:
+            _state(path)
+            raw = bytearray(path.read_bytes())
+            if kind == "flipped":
+                raw[len(raw) // 2] ^= 0x10
+            else:  # truncated
+                raw = raw[: len(raw) // 3]
+            path.write_bytes(bytes(raw))
+        out = tmp / "sheared"
+        return ["shear", str(path), "-o", str(out), "--quiet"], [out]
+    return build
+
+
+def _no_settled_state(tmp):
+    folder = tmp / "settled"
+    folder.mkdir()
+    out = tmp / "sheared"
+    return ["shear", str(folder), "-o", str(out), "--quiet"], [out]
+
+
+def _out_is_a_file(cmd):
+    def build(tmp):
+        target = tmp / "out"
+        target.write_text("not a folder")
+        if cmd == "run":
+            case = _case(tmp, '[photos]\nbefore = "before.png"\n')
+            return ["run", str(case), "-o", str(target), "--quiet"], []
+        if cmd == "settle":
+            table = tmp / "particles.csv"
+            table.write_text("id,x_m,y_m,r_m,size_class\n0,0.05,0.01,0.0025,0\n")
+            return ["settle", str(table), "-o", str(target), "--quiet"], []
+        return ["shear", str(_state(tmp / "state.npz")), "-o", str(target), "--quiet"], []
+    return build
+
+
+def _detect_option(option, value):
+    def build(tmp):
+        photo = _photo(tmp / "p.png")
+        out = tmp / "p.csv"
+        return ["detect", str(photo), "-o", str(out), option, value], [out]
+    return build
+
+
+def _track_input(kind):
+    def build(tmp):
+        before = _photo(tmp / "before.png")
+        out = tmp / "tracks.csv"
+        if kind == "not_particles":
+            table = tmp / "particles.csv"
+            table.write_text("a,b\n1,2\n")
+            return ["track", str(before), str(_photo(tmp / "after.png")), "--particles", str(table), "-o", str(out),
+                    "--quiet"], [out]
+        if kind == "sizes":
+            table = tmp / "particles.csv"
+            table.write_text("id,x_px,y_px,r_px\n0,30,20,6\n")
+            return ["track", str(before), str(_photo(tmp / "after.png", w=80)), "--particles", str(table), "-o", str(out),
+                    "--quiet"], [out]
+        return ["track", str(before), "-o", str(out), "--quiet"], [out]
+    return build
+
+
+def _missing_table(tmp):
+    out = tmp / "settled"
+    return ["settle", str(tmp / "particles.csv"), "-o", str(out), "--quiet"], [out]
+
+
+def _run_case(toml, photos=("before.png",)):
+    def build(tmp):
+        case = _case(tmp, toml, photos)
+        out = tmp / "out"
+        return ["run", str(case), "-o", str(out), "--quiet"], [out]
+    return build
+
+
+def _out_not_creatable(cmd):
+    def build(tmp):
+        blocker = tmp / "blocker"
+        blocker.write_text("a file, so nothing can be created below it")
+        if cmd == "run":
+            case = _case(tmp, '[photos]\nbefore = "before.png"\n')
+            return ["run", str(case), "-o", str(blocker / "out"), "--quiet"], []
+        table = tmp / "particles.csv"
+        table.write_text("id,x_m,y_m,r_m,size_class\n0,0.05,0.01,0.0025,0\n")
+        return ["settle", str(table), "-o", str(blocker / "settled"), "--quiet"], []
+    return build
+
+
+#: id -> (build(tmp) -> (argv, paths that must not exist), fragment of the message)
+CASES = {
+    # photos over the pixel limit, refused from the header before decoding
+    "photo_over_limit_png": (_big_photo(_png_header), "over the limit of 250 megapixels"),
+    "photo_over_limit_jpeg": (_big_photo(_jpeg_header), "over the limit of 250 megapixels"),
+    "photo_over_limit_tiff": (_big_photo(_tiff_header), "over the limit of 250 megapixels"),
+    "photo_over_limit_bmp": (_big_photo(_bmp_header), "over the limit of 250 megapixels"),
+    "photo_over_limit_in_case": (_big_photo_in_case, "20000x20000 px (400 megapixels)"),
+    # case files with values of the wrong type
+    "toml_string_for_number": (_toml_in_run('[apparatus]\nwidth_m = "0.2"\n'),
+                               'apparatus.width_m must be a number, got the string \'0.2\' (write it without quotes)'),
+    "toml_list_for_number": (_toml_in_run("[test]\nx_max_m = [0.01, 0.02]\n"),
+                             "test.x_max_m must be a number, got the list [0.01, 0.02]"),
+    "toml_bool_for_int": (_toml_in_run("[run]\nthreads = true\n"), "run.threads must be a number, got true (a boolean)"),
+    "toml_int_for_bool": (_toml_in_run("[imaging]\nfree_sizes = 1\n"), "imaging.free_sizes must be true or false, got 1"),
+    "toml_float_for_int": (_toml_in_run("[run]\nseed = 2.5\n"), "run.seed must be a whole number"),
+    "toml_table_for_number": (_toml_in_run("[test]\ndt_s = {value = 1e-7}\n"), "test.dt_s must be a number, got the table"),
+    "toml_number_for_list": (_toml_in_run("[imaging]\ndiameters_cm = 0.5\n"),
+                             "imaging.diameters_cm must be a list of numbers"),
+    "toml_string_in_list": (_toml_in_run('[imaging]\ndiameters_cm = [0.5, "0.9"]\n'),
+                            "imaging.diameters_cm[1] must be a number"),
+    "toml_list_length": (_toml_in_run("[imaging]\nroi_px = [0, 0, 100]\n"), "imaging.roi_px takes 4 numbers"),
+    "toml_number_for_string": (_toml_in_run("[material]\npreset = 3\n"), "material.preset must be a string"),
+    "toml_date_for_number": (_toml_in_run("[test]\nx_max_m = 2024-01-01\n"), "test.x_max_m must be a number, got 2024-01-01"),
+    "toml_section_not_table": (_toml_in_run("imaging = 3\n"), "must be a [section] table"),
+    "toml_photo_not_string": (_toml_in_run("[[photos.during]]\nfile = 3\nx_m = 0.004\n"), 'needs `file = "photo.jpg"`'),
+    "toml_wrong_type_settle": (_toml_in_settle("[test]\nsurcharge_Pa = false\n"),
+                               "test.surcharge_Pa must be a number, got false (a boolean)"),
+    "toml_syntax": (_run_case('[photos\nbefore = "before.png"\n'), "is not valid TOML"),
+    "toml_unknown_section": (_toml_in_run("[materal]\nphi_mu_deg = 8\n"), "did you mean 'material'?"),
+    "toml_same_x_twice": (_run_case('[photos]\nbefore = "before.png"\n[[photos.during]]\nfile = "a.png"\nx_m = 0.004\n'
+                                    '[[photos.during]]\nfile = "b.png"\nx_m = 0.004\n', ("before.png", "a.png", "b.png")),
+                          "two [[photos.during]] entries have the same x_m"),
+    # command-line options and tables
+    "detect_roi_length": (_detect_option("--roi", "1,2,3"), "--roi takes x0,y0,x1,y1, got 3 values"),
+    "detect_distortion_length": (_detect_option("--distortion", "0.1,0.2,0.3"), "--distortion takes k1 or k1,k2"),
+    "detect_negative_scale": (_detect_option("--px-per-cm", "-3"), "--px-per-cm must be positive"),
+    "track_not_particles": (_track_input("not_particles"), "is not a particles CSV"),
+    "track_no_later_photo": (_track_input("no_after"), "no later photo"),
+    "track_sizes_differ": (_track_input("sizes"), "the photos differ in size (64x48 vs 80x48 px)"),
+    "settle_missing_table": (_missing_table, "particle table not found"),
+    # paths that lead outside the case folder
+    "photo_dotdot": (_outside("dotdot"), "lies outside the case folder"),
+    "photo_absolute": (_outside("absolute"), "lies outside the case folder"),
+    "photo_symlink_out": (_outside("symlink"), "lies outside the case folder"),
+    "photo_during_outside": (_outside("during"), "lies outside the case folder"),
+    "photo_set_outside": (_outside("set"), "lies outside the case folder"),
+    "track_meta_outside": (_outside_track, "lies outside the case folder"),
+    # state files
+    "state_other_version": (_state_case("version"), "is a state file of format version 2; this rodshear reads version 1"),
+    "state_plain_npz": (_state_case("plain_npz"), "is not a rodshear state file (no rodshear checksum"),
+    "state_pickled_npy": (_state_case("pickle_npz"), "is not a rodshear state file (not an .npz archive)"),
+    "state_text": (_state_case("text"), "is not a rodshear state file (not an .npz archive)"),
+    "state_flipped_byte": (_state_case("flipped"), "is corrupted (file checksum mismatch)"),
+    "state_truncated": (_state_case("truncated"), "is not a rodshear state file (no rodshear checksum"),
+    "state_no_apparatus": (_state_case("no_apparatus"), "has no apparatus record"),
+    "state_missing": (_no_settled_state, "no settled state at"),
+    # an output path that is a file
+    "out_is_file_run": (_out_is_a_file("run"), "is a file; give a folder for -o"),
+    "out_is_file_settle": (_out_is_a_file("settle"), "is a file; give a folder for -o"),
+    "out_is_file_shear": (_out_is_a_file("shear"), "is a file; give a folder for -o"),
+    "out_below_a_file_run": (_out_not_creatable("run"), "Not a directory; check the path and its permissions"),
+    "out_below_a_file_settle": (_out_not_creatable("settle"), "Not a directory; check the path and its permissions"),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_bad_input_gives_one_line_and_exit_code_2(name, tmp_path, capsys):
+    build, fragment = CASES[name]
+    argv, must_not_exist = build(tmp_path)
+    capsys.readouterr()
+    code = main(argv)
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 2, err
+    assert len(lines) == 1, err
+    assert lines[0].startswith(f"rodshear {argv[0]}: error: ")
+    assert fragment in lines[0], lines[0]
+    for p in must_not_exist:
+        assert not p.exists(), f"{p} was written"
+
+
+def test_the_header_size_is_read_without_decoding():
+    for header in (_png_header, _jpeg_header, _tiff_header, _bmp_header):
+        assert image_size(header(SIDE, SIDE + 1)) == (SIDE, SIDE + 1)
+    assert SIDE * SIDE > MAX_PHOTO_PIXELS
+
+
+def test_no_pickle_eval_or_exec_on_user_input():
+    """Nothing in the toolkit unpickles, evaluates or executes what a user hands in."""
+    import re
+
+    root = Path(__file__).resolve().parents[1]
+    bad = re.compile(r"\b(pickle\.loads?|eval|exec|yaml\.load|yaml\.unsafe_load|marshal\.loads?)\s*\(|"
+                     r"allow_pickle\s*=\s*True")
+    hits = []
+    for pkg in ("imaging", "dem", "pipeline"):
+        for path in (root / pkg).glob("*.py"):
+            for k, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+                code = line.split("#", 1)[0]
+                if bad.search(code):
+                    hits.append(f"{path.name}:{k}: {line.strip()}")
+                if "np.load(" in code and "allow_pickle=False" not in code:
+                    hits.append(f"{path.name}:{k}: np.load without allow_pickle=False")
+    assert not hits, hits
