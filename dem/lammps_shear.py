@@ -3,9 +3,12 @@
 :func:`export_shear_deck` writes ``in.shear`` (the input deck, with a README-like comment
 header), ``data.shear`` (the particles) and ``plate.rigid`` (the loading plate's mass,
 centre of mass and inertia) for the whole test of :class:`dem.shear.ShearTest`; the deck
-writes ``series.lammps`` (the record, in our column names) and ``final_rods.dump``.
+writes ``series.lammps`` (the record, in our column names), ``final_rods.dump`` and the
+contact dumps of the shear plane; ``rodshear_deck.json`` keeps what reading them needs.
 :func:`read_lammps_series` turns ``series.lammps`` into a dict of arrays;
-:func:`run_shear_deck` runs ``lmp`` on an exported folder. LAMMPS runs the deck in parallel
+:func:`lammps_time_series` adds the true ratio, the contacts across the plane, the dilatancy
+rate and the corrected ratio, defined as in :mod:`dem.shear`; :func:`run_shear_deck` runs
+``lmp`` on an exported folder and returns the latter. LAMMPS runs the deck in parallel
 unchanged: ``mpirun -np 8 lmp -in in.shear``.
 
 How the model maps onto LAMMPS (checked with LAMMPS 29 Sep 2021, Debian ``lammps`` 20220106)
@@ -49,6 +52,21 @@ How the model maps onto LAMMPS (checked with LAMMPS 29 Sep 2021, Debian ``lammps
   force_upper / normal load (the engine's definition); ``force_lower_y_N_per_m`` and
   ``force_upper_y_N_per_m`` are the vertical forces of the rods on each half (negative =
   down). The first row is the start, with instantaneous forces.
+* Contacts across the shear plane (``plane_contacts.dump``, ``plane_rods.dump``): the rods of
+  a band of ``PLANE_BAND_RADII`` largest radii around the plane (a dynamic group) and the
+  rod-rod pairs among them (``compute pair/local fx fy force p1 p2`` = normal force on the
+  first atom, its size, tangential force on it; ``compute property/local patom1 patom2``),
+  dumped ``SUBSTEPS_PER_RECORD`` times a record as :class:`dem.shear.ShearTest` samples them.
+  :func:`plane_samples` passes each sample to :func:`dem.shear.network_stats` as a
+  :class:`dem.engine.ContactForces` (touching rod-rod contacts only, force on the rod above
+  the plane); :func:`lammps_time_series` sums the samples of a record interval into
+  ``ratio_true`` = sum fx / sum fy and takes ``contacts_across_plane`` at the record, then
+  applies :func:`dem.shear.dilatancy_rate` and :func:`dem.shear.corrected_ratio` (with the
+  export's ``phi_uw_deg``, kept in ``rodshear_deck.json`` with the plane height). LAMMPS's
+  ``single()`` evaluates a contact with its tangential spring as updated in that step,
+  the engine's read-out with the spring before the update (a difference of one step's
+  spring increment, ~0.1 % of the force on the upper box in a check). The band was checked
+  against a dump of every rod pair (identical sums) and a 2-process run (identical to 1e-9).
 
 Wall particles (bumpiness)
 --------------------------
@@ -84,6 +102,7 @@ What LAMMPS cannot take from the settled state
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
@@ -97,14 +116,17 @@ from dem import io as dem_io
 from dem.apparatus import GRAVITY, Apparatus
 from dem.errors import DEMError
 from dem.lammps import LAMMPS_SKIN_FRACTION, LAMMPS_TIMEOUT, _check_law, _f, _law_keywords, lammps_executable
+from dem.engine import ContactForces
 from dem.model import KIND_DISC_DISC, ContactLaw, State
-from dem.shear import _time_at
+from dem.shear import SUBSTEPS_PER_RECORD, _time_at, corrected_ratio, dilatancy_rate, network_stats
 
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "DECK_NAME", "DATA_NAME", "RIGID_NAME", "SERIES_NAME", "FINAL_DUMP_NAME", "SERIES_COLUMNS",
-    "export_shear_deck", "read_lammps_series", "read_final_rods", "run_shear_deck", "wall_bumpiness",
+    "DECK_NAME", "DATA_NAME", "RIGID_NAME", "SERIES_NAME", "FINAL_DUMP_NAME", "PLANE_CONTACTS_NAME",
+    "PLANE_RODS_NAME", "DECK_META_NAME", "SERIES_COLUMNS", "DERIVED_COLUMNS", "TIMESERIES_COLUMNS",
+    "export_shear_deck", "read_lammps_series", "lammps_time_series", "plane_samples", "read_final_rods",
+    "run_shear_deck", "wall_bumpiness",
 ]
 
 DECK_NAME = "in.shear"
@@ -112,6 +134,9 @@ DATA_NAME = "data.shear"
 RIGID_NAME = "plate.rigid"
 SERIES_NAME = "series.lammps"
 FINAL_DUMP_NAME = "final_rods.dump"
+PLANE_CONTACTS_NAME = "plane_contacts.dump"
+PLANE_RODS_NAME = "plane_rods.dump"
+DECK_META_NAME = "rodshear_deck.json"
 
 # Constants of the export -------------------------------------------------------------
 #: Wall-particle radius as a fraction of the smallest rod radius: the convex corners of the
@@ -135,11 +160,20 @@ WALL_REACH_RADII = 1.5
 FORCE_SAMPLE_STEPS = 10
 #: Margin of the LAMMPS simulation box beyond everything, in largest rod diameters.
 BOX_MARGIN_DIAMETERS = 4.0
+#: Half-width of the band around the shear plane whose rods and rod-rod pairs are dumped,
+#: in largest rod radii: both centres of a contact across the plane lie within
+#: ``r_i + r_j <= 2 r_max`` of it; 2.05 leaves room for round-off and shrunk radii. The
+#: band keeps the dumps to a few rows of rods (a whole-specimen dump at five samples a
+#: record would take hundreds of MB for 2000 rods sheared 1 cm; the band, some 20 MB).
+PLANE_BAND_RADII = 2.05
 
 SERIES_COLUMNS = (
     "step", "t_s", "x_m", "y_m", "plate_dx_m", "plate_tilt_rad", "force_lower_N_per_m", "force_upper_N_per_m",
     "force_lower_y_N_per_m", "force_upper_y_N_per_m", "normal_load_N_per_m", "ratio_apparent",
 )
+#: Columns :func:`lammps_time_series` adds to the record, as defined in :mod:`dem.shear`.
+DERIVED_COLUMNS = ("ratio_true", "ratio_corrected", "dilatancy_rate", "contacts_across_plane")
+TIMESERIES_COLUMNS = SERIES_COLUMNS + DERIVED_COLUMNS
 
 TYPE_ROD, TYPE_LOWER, TYPE_UPPER, TYPE_PLATE = 1, 2, 3, 4
 
@@ -232,7 +266,7 @@ def export_shear_deck(state: State, apparatus: Apparatus, law: ContactLaw, out_d
                       x_max: float = 0.01, surcharge_Pa: float = 49.0e3, dt: float | None = None,
                       record_every: float = 5e-5, ramp: float = 2e-4, gravity: float = GRAVITY,
                       wall_radius: float | None = None, wall_spacing: float | None = None,
-                      reference_overlaps: str = "error") -> dict:
+                      reference_overlaps: str = "error", phi_uw_deg: float = 16.0) -> dict:
     """Write a LAMMPS deck of the direct shear test of a settled specimen.
 
     Parameters
@@ -265,6 +299,10 @@ def export_shear_deck(state: State, apparatus: Apparatus, law: ContactLaw, out_d
         :data:`WALL_SPACING_FRACTION` of the smallest rod radius).
     reference_overlaps : {"error", "shrink"}
         What to do with reference overlaps (``delta0``) of the state (module docstring).
+    phi_uw_deg : float
+        Rod–box friction angle, degrees: not used by the deck (the wall laws carry their
+        own friction), recorded in :data:`DECK_META_NAME` for the box-friction correction
+        of :func:`lammps_time_series` (as ``ShearTest(phi_uw_deg=...)``).
 
     Returns
     -------
@@ -274,7 +312,8 @@ def export_shear_deck(state: State, apparatus: Apparatus, law: ContactLaw, out_d
         ``normal_load_N_per_m``, ``plate_mass_kg_per_m``; ``wall_radius_m``,
         ``wall_spacing_m``, ``bump_height_m``, ``bump_slope_rad`` (for the smallest rod);
         ``history_dropped`` (contacts whose tangential spring was not exported),
-        ``shrunk_rods`` and ``max_shrink_m``.
+        ``shrunk_rods`` and ``max_shrink_m``; ``plane_sample_steps`` (steps between the
+        contact samples) and ``meta`` (path of :data:`DECK_META_NAME`).
 
     Raises
     ------
@@ -290,6 +329,8 @@ def export_shear_deck(state: State, apparatus: Apparatus, law: ContactLaw, out_d
         raise DEMError(f"surcharge must be >= 0 Pa, got {surcharge_Pa!r}")
     if not (np.isfinite(ramp) and ramp >= 0):
         raise DEMError(f"ramp must be >= 0 m, got {ramp!r}")
+    if not (np.isfinite(phi_uw_deg) and 0 <= phi_uw_deg < 90):
+        raise DEMError(f"phi_uw_deg must be in [0, 90) degrees, got {phi_uw_deg!r}")
     if reference_overlaps not in ("error", "shrink"):
         raise DEMError(f"reference_overlaps must be 'error' or 'shrink', got {reference_overlaps!r}")
     ib = {n: state.body_index(n) for n in ("lower_box", "upper_box", "plate")}
@@ -412,10 +453,16 @@ def export_shear_deck(state: State, apparatus: Apparatus, law: ContactLaw, out_d
     rec = max(1, int(round(record_every / rate / dt)))
     if rec >= 10 * FORCE_SAMPLE_STEPS:  # a whole number of samples per record (x off by < 5 steps)
         rec = int(round(rec / FORCE_SAMPLE_STEPS)) * FORCE_SAMPLE_STEPS
+    elif rec >= SUBSTEPS_PER_RECORD:
+        rec = int(round(rec / SUBSTEPS_PER_RECORD)) * SUBSTEPS_PER_RECORD
+    # the contact network is sampled as often per record as ShearTest samples it
+    plane_every = rec // SUBSTEPS_PER_RECORD if rec % SUBSTEPS_PER_RECORD == 0 else rec
     n_steps = max(1, int(round(n_steps / rec))) * rec  # a whole number of records: the last within rec/2 of x_max
     # the ramp's run ends on a record step, so no averaging window spans the two runs
     n_ramp = min(n_steps, int(math.ceil(2.0 * ramp / rate / dt / rec - 1e-9)) * rec) if ramp > 0 else 0
     first_lo = n_rod + 1
+    y_plane = float(apparatus.shear_plane_y)
+    band = PLANE_BAND_RADII * r_max
     sample = next(k for k in range(min(FORCE_SAMPLE_STEPS, rec), 0, -1) if rec % k == 0)
     first_pl = n_rod + n_lo + n_up + 1
     left_id, right_id = first_pl, first_pl + bottom.shape[0] - 1
@@ -470,6 +517,16 @@ def export_shear_deck(state: State, apparatus: Apparatus, law: ContactLaw, out_d
         "thermo_style custom step time ke c_fxl c_fyl c_fxu c_fyu",
         "thermo_modify format float %.10g lost error norm no",
         f"thermo {max(rec, n_steps // 20)}",
+        # rods near the shear plane and their rod-rod pairs, SUBSTEPS_PER_RECORD times a record
+        f"region band block INF INF {_f(y_plane - band)} {_f(y_plane + band)} INF INF units box",
+        f"group band dynamic rods region band every {plane_every}",
+        "compute pairf band pair/local fx fy force p1 p2 cutoff radius",
+        "compute pairid band property/local patom1 patom2 cutoff radius",
+        f"dump plane band local {plane_every} {PLANE_CONTACTS_NAME} c_pairid[1] c_pairid[2] c_pairf[1] c_pairf[2] "
+        "c_pairf[3] c_pairf[4] c_pairf[5]",
+        "dump_modify plane format float %.10g",
+        f"dump planerods band custom {plane_every} {PLANE_RODS_NAME} id x y radius",
+        "dump_modify planerods sort id format float %.12g",
         "run 0 post no",
         f'print "# {" ".join(SERIES_COLUMNS)}" file {SERIES_NAME} screen no',
         'print "$(step) $(v_t:%.10g) $(v_xbox:%.10g) $(v_yplate:%.10g) $(v_dxplate:%.10g) $(v_tilt:%.10g) '
@@ -484,12 +541,16 @@ def export_shear_deck(state: State, apparatus: Apparatus, law: ContactLaw, out_d
     ]
     deck_path = out / DECK_NAME
     _write(deck_path, "\n".join(deck) + "\n")
+    meta = {"shear_plane_y_m": y_plane, "mu_disc_disc": float(law.disc_disc.mu), "phi_uw_deg": float(phi_uw_deg),
+            "n_rods": int(n_rod), "record_steps": int(rec), "plane_sample_steps": int(plane_every)}
+    _write(out / DECK_META_NAME, json.dumps(meta, indent=2, sort_keys=True) + "\n")
     return {
         "deck": deck_path, "data": data_path, "rigid": rigid_path, "n_rods": n_rod, "n_lower": n_lo,
         "n_upper": n_up, "n_plate": n_pl, "n_steps": n_steps, "record_steps": rec, "dt_s": dt,
         "normal_load_N_per_m": normal_load, "plate_mass_kg_per_m": plate.mass, "wall_radius_m": a,
         "wall_spacing_m": s, "bump_height_m": bump_h, "bump_slope_rad": bump_slope, "history_dropped": history,
         "shrunk_rods": int((shrink > 0).sum()), "max_shrink_m": float(shrink.max()),
+        "plane_sample_steps": plane_every, "meta": out / DECK_META_NAME,
     }
 
 
@@ -505,7 +566,8 @@ def _header(n_rod, n_lo, n_up, n_pl, a, s, bump_h, bump_slope, rate, x_max, ramp
         f"# Files: {DECK_NAME} (this deck), {DATA_NAME} (particles), {RIGID_NAME} (plate mass, centre, inertia).",
         f"# Run:   lmp -in {DECK_NAME}        (in parallel: mpirun -np 8 lmp -in {DECK_NAME})",
         f"# Out:   {SERIES_NAME} (record; dem.lammps_shear.read_lammps_series reads it),",
-        f"#        {FINAL_DUMP_NAME} (rod positions at the end), log.lammps.",
+        f"#        {FINAL_DUMP_NAME} (rod positions at the end), {PLANE_CONTACTS_NAME} and {PLANE_RODS_NAME}",
+        "#        (rod pairs near the shear plane, for dem.lammps_shear.lammps_time_series), log.lammps.",
         "# Units: SI, 2D per metre of rod (1 m thick discs): forces N/m, masses kg/m.",
         "#",
         f"# Atom types: 1 rods ({n_rod}, fix nve/sphere disc), 2 lower box ({n_lo} wall particles, fix move),",
@@ -575,6 +637,149 @@ def read_lammps_series(path) -> dict:
     return out
 
 
+def _read_dump_frames(path: Path) -> dict:
+    """Frames of a LAMMPS text dump (custom or local): step -> ndarray of shape (rows, columns).
+
+    A step written twice (a dump also writes at the setup of each ``run``) keeps its first frame.
+    """
+    frames = {}
+    for block in path.read_text(errors="replace").split("ITEM: TIMESTEP")[1:]:
+        lines = block.split("\n", 9)
+        try:
+            step, count = int(lines[1]), int(lines[3])
+            k = next(i for i, ln in enumerate(lines) if ln.startswith("ITEM: ATOMS") or ln.startswith("ITEM: ENTRIES"))
+            ncol = len(lines[k].split()) - 2
+            body = "\n".join(lines[k + 1:]) if k + 1 < len(lines) else ""
+            values = np.array(body.split()[: count * ncol], dtype=np.float64)
+            frame = values.reshape(count, ncol)
+        except (ValueError, StopIteration, IndexError):
+            raise DEMError(f"{path}: a damaged frame; rerun the deck") from None
+        frames.setdefault(step, frame)
+    return frames
+
+
+def plane_samples(folder) -> dict:
+    """The contact network across the shear plane at every sample step of a finished run.
+
+    Each sample is :func:`dem.shear.network_stats` of the rod-rod pairs that LAMMPS dumped
+    (``compute pair/local`` and ``property/local`` over the rods near the plane), turned into
+    a :class:`dem.engine.ContactForces`: the same selection (touching rod-rod contacts,
+    ``fn > 0``, centres on either side of the plane) and the same sign (the force on the rod
+    above) as :class:`dem.shear.ShearTest`.
+
+    Parameters
+    ----------
+    folder : str or Path
+        Folder of an exported and run deck.
+
+    Returns
+    -------
+    dict of int to dict
+        Step -> ``network_stats`` dict (``sum_fx_plane``, ``sum_fy_plane`` in N/m,
+        ``contacts_across_plane``, ...); only its plane entries are meaningful, as the dump
+        holds the rods near the plane only.
+    """
+    folder = Path(folder)
+    meta = _read_meta(folder)
+    paths = [folder / PLANE_CONTACTS_NAME, folder / PLANE_RODS_NAME]
+    for path in paths:
+        if not path.is_file():
+            raise DEMError(f"no {path.name} in {folder}; run a deck exported by this version (lmp -in {DECK_NAME})")
+    contacts, rods = (_read_dump_frames(path) for path in paths)
+    n, y_plane, mu = int(meta["n_rods"]), float(meta["shear_plane_y_m"]), float(meta["mu_disc_disc"])
+    out = {}
+    for step, pairs in contacts.items():
+        if step not in rods:
+            continue  # a run stopped between the two dumps
+        xy = np.full((n, 2), np.nan)
+        r = np.full(n, np.nan)
+        frame = rods[step]
+        ids = frame[:, 0].astype(np.int64) - 1
+        xy[ids], r[ids] = frame[:, 1:3], frame[:, 3]
+        out[step] = network_stats(_contact_forces(pairs, xy, r), y_plane, xy, mu, n)
+    return out
+
+
+def _contact_forces(pairs: np.ndarray, xy: np.ndarray, r: np.ndarray) -> ContactForces:
+    """Rod-rod pairs of the dump (id1 id2 fx fy fn ftx fty: force on id1) as ContactForces."""
+    i = pairs[:, 0].astype(np.int64) - 1
+    j = pairs[:, 1].astype(np.int64) - 1
+    fn = pairs[:, 4]
+    force = pairs[:, 2:4] + pairs[:, 5:7]          # normal (fx, fy) plus tangential (p1, p2)
+    d = xy[i] - xy[j]
+    dist = np.hypot(d[:, 0], d[:, 1])
+    normal = d / np.where(dist > 0, dist, 1.0)[:, None]  # towards rod i, as in the engine
+    ft = pairs[:, 5] * -normal[:, 1] + pairs[:, 6] * normal[:, 0]
+    delta = r[i] + r[j] - dist
+    point = xy[i] - normal * (r[i] - 0.5 * delta)[:, None]
+    c = i.size
+    return ContactForces(kind=np.full(c, KIND_DISC_DISC, dtype=np.int64), i=i, j=j,
+                         feature=np.full(c, -1, dtype=np.int64), point=point, normal=normal, fn=fn, ft=ft,
+                         force=force, delta=delta, delta0=np.zeros(c), branch_i=point - xy[i],
+                         branch_j=point - xy[j])
+
+
+def _read_meta(folder: Path) -> dict:
+    path = folder / DECK_META_NAME
+    if not path.is_file():
+        raise DEMError(f"no {DECK_META_NAME} in {folder}; export the deck with this version of rodshear")
+    try:
+        meta = json.loads(path.read_text())
+        for key in ("shear_plane_y_m", "mu_disc_disc", "phi_uw_deg", "n_rods"):
+            float(meta[key])
+    except (ValueError, KeyError, TypeError):
+        raise DEMError(f"{path} is damaged; export the deck again") from None
+    return meta
+
+
+def lammps_time_series(folder) -> dict:
+    """The run's record with the quantities of our ``timeseries.csv`` that need contacts.
+
+    Parameters
+    ----------
+    folder : str or Path
+        Folder of an exported and run deck.
+
+    Returns
+    -------
+    dict of str to ndarray of shape (K,)
+        :func:`read_lammps_series` plus :data:`DERIVED_COLUMNS`, defined as in
+        :class:`dem.shear.ShearTest`: ``ratio_true`` = sum of the x over sum of the y
+        components of the forces across the plane (:func:`plane_samples`), summed over the
+        samples of the record interval (``(step of the previous row, step of the row]``; the
+        first row: its own step); ``contacts_across_plane`` at the row's step;
+        ``dilatancy_rate`` (:func:`dem.shear.dilatancy_rate` of ``x_m``, ``y_m``) and
+        ``ratio_corrected`` (:func:`dem.shear.corrected_ratio` with the ``phi_uw_deg`` of
+        the export).
+    """
+    folder = Path(folder)
+    series = read_lammps_series(folder / SERIES_NAME)
+    meta = _read_meta(folder)
+    samples = plane_samples(folder)
+    steps = np.array(sorted(samples), dtype=np.int64)
+    rec_steps = series["step"]
+    ratio = np.full(rec_steps.size, np.nan)
+    count = np.full(rec_steps.size, np.nan)
+    for k, step in enumerate(rec_steps):
+        lo = rec_steps[k - 1] if k > 0 else step - 1
+        inside = steps[(steps > lo) & (steps <= step)]
+        if inside.size == 0:
+            continue
+        sfx = sum(samples[s]["sum_fx_plane"] for s in inside)
+        sfy = sum(samples[s]["sum_fy_plane"] for s in inside)
+        ratio[k] = sfx / sfy if sfy > 0 else math.nan
+        count[k] = samples[int(inside[-1])]["contacts_across_plane"]
+    if np.isnan(count).any():
+        log.warning("%d of %d records have no contact sample; their ratio_true is NaN",
+                    int(np.isnan(count).sum()), count.size)
+    series["ratio_true"] = ratio
+    series["contacts_across_plane"] = count
+    series["dilatancy_rate"] = dilatancy_rate(series["x_m"], series["y_m"])
+    series["ratio_corrected"] = corrected_ratio(series["ratio_apparent"], series["dilatancy_rate"],
+                                                float(meta["phi_uw_deg"]))
+    return series
+
+
 def read_final_rods(path) -> tuple[np.ndarray, np.ndarray]:
     """Ids (ndarray of shape (N,), int) and positions (ndarray of shape (N, 2), m) of the rods at the end."""
     path = Path(path)
@@ -605,7 +810,7 @@ def run_shear_deck(folder, *, timeout: float = LAMMPS_TIMEOUT, processes: int = 
     Returns
     -------
     dict
-        :func:`read_lammps_series` of the run, plus ``wall_time_s`` (float) and
+        :func:`lammps_time_series` of the run, plus ``wall_time_s`` (float) and
         ``version`` (str, the LAMMPS version line).
     """
     exe = lammps_executable()
@@ -619,6 +824,10 @@ def run_shear_deck(folder, *, timeout: float = LAMMPS_TIMEOUT, processes: int = 
     if processes > 1:
         cmd = ["mpirun", "-np", str(int(processes))] + cmd
     env = dict(os.environ, OMP_NUM_THREADS="1")
+    if processes > 1 and hasattr(os, "geteuid") and os.geteuid() == 0:
+        # Open MPI refuses to start as root unless told; containers and CI often run as root
+        env.setdefault("OMPI_ALLOW_RUN_AS_ROOT", "1")
+        env.setdefault("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
     t0 = time.perf_counter()
     try:
         proc = subprocess.run(cmd, cwd=folder, env=env, capture_output=True, text=True, timeout=timeout, check=False)
@@ -631,7 +840,7 @@ def run_shear_deck(folder, *, timeout: float = LAMMPS_TIMEOUT, processes: int = 
         err = [ln for ln in (log_text + proc.stdout + proc.stderr).splitlines() if "ERROR" in ln]
         why = err[0].strip() if err else " ".join(proc.stderr.split())[:200]
         raise DEMError(f"LAMMPS failed (exit {proc.returncode}) in {folder}: {why}")
-    out = read_lammps_series(folder / SERIES_NAME)
+    out = lammps_time_series(folder)
     out["wall_time_s"] = wall
     out["version"] = log_text.splitlines()[0].strip() if log_text else ""
     return out

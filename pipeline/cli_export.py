@@ -4,17 +4,22 @@ Writes OUT/in.shear (the deck, with a comment header that explains it), OUT/data
 (rods, wall particles of both box halves, plate particles), OUT/plate.rigid and
 OUT/export.json; the test settings come from the case file (--meta / --set) as for
 `rodshear shear`. With --run, runs `lmp` on it and writes OUT/timeseries_lammps.csv in the
-column names of our timeseries.csv. Run it yourself with `lmp -in in.shear`, or in
-parallel with `mpirun -np 8 lmp -in in.shear`.
+column names of our timeseries.csv: the record of the deck plus ratio_true and
+contacts_across_plane (from the rod-rod contacts LAMMPS dumps near the shear plane),
+dilatancy_rate and ratio_corrected (material.phi_uw_deg), as `rodshear shear` defines them.
+Run it yourself with `lmp -in in.shear`, or in parallel with `mpirun -np 8 lmp -in in.shear`;
+dem.lammps_shear.lammps_time_series(OUT) then reads the same columns.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 from pipeline.case import friction_angles, load_config
 from pipeline.cli_common import add_config_arguments
+from pipeline.errors import ConfigError
 
 SERIES_CSV = "timeseries_lammps.csv"
 
@@ -27,6 +32,10 @@ def add_arguments(parser):
                         help="reference overlaps of the settled state (no force in rodshear, repulsive in "
                              "LAMMPS): refuse them (default) or shrink those rods to remove them")
     parser.add_argument("--np", type=int, default=1, metavar="N", help="MPI processes for --run (mpirun -np N)")
+    parser.add_argument("--wall-spacing-mm", type=float, default=None, metavar="MM",
+                        help="spacing of the wall particles that line the box and the plate, mm (default: "
+                             "dem.lammps_shear.WALL_SPACING_FRACTION of the smallest rod radius, 0.1 mm for "
+                             "0.5 cm rods); larger is bumpier and cheaper")
     add_config_arguments(parser)
 
 
@@ -34,9 +43,9 @@ def _write_csv(path: Path, series: dict) -> None:
     import numpy as np
 
     from dem import io as dem_io
-    from dem.lammps_shear import SERIES_COLUMNS
+    from dem.lammps_shear import TIMESERIES_COLUMNS
 
-    cols = [c for c in SERIES_COLUMNS if c != "step"]
+    cols = [c for c in TIMESERIES_COLUMNS if c != "step"]
     data = np.column_stack([series[c] for c in cols])
     dem_io.atomic_write(path, lambda tmp: np.savetxt(tmp, data, delimiter=",", header=",".join(cols), comments="",
                                                       fmt="%.10g"))
@@ -65,9 +74,14 @@ def run(args) -> int:
     law = contact_law(cfg, phis[0])
     t = cfg["test"]
     out = Path(args.out)
+    spacing = args.wall_spacing_mm
+    if spacing is not None and not (spacing > 0 and math.isfinite(spacing)):
+        raise ConfigError(f"--wall-spacing-mm must be > 0, got {spacing!r}; try 0.1")
     info = export_shear_deck(loaded.state, app, law, out, rate=t["rate_m_per_s"], x_max=t["x_max_m"],
                              surcharge_Pa=t["surcharge_Pa"], dt=t["dt_s"], record_every=t["record_every_m"],
-                             ramp=t["ramp_m"], reference_overlaps=args.reference_overlaps)
+                             ramp=t["ramp_m"], reference_overlaps=args.reference_overlaps,
+                             wall_spacing=None if spacing is None else spacing * 1e-3,
+                             phi_uw_deg=cfg["material"]["phi_uw_deg"])
     record = {"stage": "export-lammps", "settled": str(path), "config": cfg, "phi_mu_deg": phis[0],
               "export": {k: (str(v) if isinstance(v, Path) else v) for k, v in info.items()},
               "versions": versions(), "git_revision": git_revision()}
@@ -85,11 +99,14 @@ def run(args) -> int:
     if args.verbose_json:
         print(json.dumps(record["export"], indent=2, sort_keys=True))
     if args.run:
+        import numpy as np
+
         res = run_shear_deck(out, processes=args.np)
         _write_csv(out / SERIES_CSV, res)
         record["lammps"] = {"wall_time_s": res["wall_time_s"], "version": res["version"], "processes": args.np}
         peak = float(max(res["ratio_apparent"][1:])) if len(res["ratio_apparent"]) > 1 else float("nan")
-        print(f"LAMMPS ran in {res['wall_time_s']:.1f} s ({res['version']}): peak (t/s)_a {peak:.3f} "
-              f"-> {out / SERIES_CSV}")
+        peak_t = float(np.nanmax(res["ratio_true"][1:])) if np.isfinite(res["ratio_true"][1:]).any() else float("nan")
+        print(f"LAMMPS ran in {res['wall_time_s']:.1f} s ({res['version']}): peak (t/s)_a {peak:.3f}, "
+              f"(t/s)_t {peak_t:.3f} -> {out / SERIES_CSV}")
         write_json(out / "export.json", record)
     return 0

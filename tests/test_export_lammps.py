@@ -18,17 +18,30 @@ collapses) at different x, not into a smooth offset. Measured here (records ever
 LAMMPS interpolated to our x): RMS 0.038, max 0.127 (a collapse near x = 0.55 mm that the
 two codes meet at different x), mean over the plateau x >= 0.2 mm 0.410 vs our 0.397, on a
 ratio of 0.3-0.45 (with 0.2 mm wall spacing, half the particles: RMS 0.028, max 0.071,
-plateau 0.401; earlier trial decks with 0.5 mm wall particles: RMS 0.036-0.041). We assert RMS < 0.07 and a plateau mean within 0.04 (about twice and three
-times the measured values), and max < 0.2 against local blow-ups. A real mistake
-fails them: the same specimen sheared by the engine at phi_mu = 8 degrees instead of 16
+plateau 0.401; earlier trial decks with 0.5 mm wall particles: RMS 0.036-0.041). We
+assert RMS < 0.07 and a plateau mean within 0.04 (about twice and three times the measured
+values), and max < 0.2 against local blow-ups. A real mistake fails them: the same specimen sheared by the engine at phi_mu = 8 degrees instead of 16
 differs from the 16 degree run by RMS 0.13 and 0.12 in the plateau mean, which the test
 checks too.
+
+Tolerance of the (tau/sigma)_t comparison
+-----------------------------------------
+LAMMPS's true ratio comes from its own contacts (``compute pair/local``) through our
+``network_stats``, so the two codes differ only by the chaotic divergence above. Measured
+(same runs, LAMMPS interpolated to our x, x > 0): RMS 0.033, max 0.085, plateau mean 0.369
+vs our 0.363 (difference 0.006). We assert RMS < 0.06, |plateau difference| < 0.03, max <
+0.15 (1.8, 5 and 1.8 times the measured values); the 8 degree run differs from the 16
+degree one by RMS 0.105 and -0.096 in the plateau mean, which the tolerances reject. The
+contacts across the plane: plateau means 16.76 vs 16.82 (8 degrees: 19.8); we assert a
+difference below 1.5 contacts.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -38,8 +51,16 @@ from dem.apparatus import GRAVITY, Apparatus
 from dem.errors import DEMError
 from dem.lammps_shear import (
     DATA_NAME,
+    DECK_META_NAME,
     DECK_NAME,
+    PLANE_CONTACTS_NAME,
+    PLANE_RODS_NAME,
+    SERIES_COLUMNS,
+    SERIES_NAME,
+    TIMESERIES_COLUMNS,
     export_shear_deck,
+    lammps_time_series,
+    plane_samples,
     read_final_rods,
     read_lammps_series,
     run_shear_deck,
@@ -47,7 +68,7 @@ from dem.lammps_shear import (
 )
 from dem.model import KIND_DISC_DISC, ContactLaw, ContactParams, Contacts, paper_law
 from dem.settle import settle
-from dem.shear import ShearTest, read_timeseries
+from dem.shear import ShearTest, corrected_ratio, dilatancy_rate, read_timeseries
 from imaging.packing import bidisperse_packing
 from pipeline.cli import main
 
@@ -60,6 +81,9 @@ SHEAR = dict(rate=0.05, x_max=1e-3, record_every=5e-5, ramp=2e-4, surcharge_Pa=4
 RMS_TOL, PLATEAU_TOL, MAX_TOL = 0.07, 0.04, 0.2   # module docstring
 PLATEAU_FROM_M = 2e-4           # after the velocity ramp
 Y_RMS_TOL = 30e-6               # measured 8-9 um; a plate sinking through its rows fails it
+TRUE_RMS_TOL, TRUE_PLATEAU_TOL, TRUE_MAX_TOL = 0.06, 0.03, 0.15   # module docstring
+CONTACTS_PLATEAU_TOL = 1.5
+PHI_UW_DEG = 12.0               # not the default 16, so that the export must pass it on
 
 
 def _particles(folder):
@@ -189,11 +213,15 @@ def test_cli_bad_settled_dir_is_one_line_exit_2(tmp_path, capsys):
 def both_runs(specimen, tmp_path_factory):
     state, app, law, _ = specimen
     deck = tmp_path_factory.mktemp("lammps")
-    export_shear_deck(state, app, law, deck, **SHEAR)
-    lmp = run_shear_deck(deck)
-    ours = ShearTest(state, app, law, tmp_path_factory.mktemp("ours"), snapshots_at=[], **SHEAR).run().record
-    ours8 = ShearTest(state, app, paper_law(8.0), tmp_path_factory.mktemp("ours8"), snapshots_at=[],
-                      **SHEAR).run().record
+    export_shear_deck(state, app, law, deck, **SHEAR, phi_uw_deg=PHI_UW_DEG)
+    # LAMMPS runs in its own process while the engine runs here: two cores, half the wait
+    with ThreadPoolExecutor(1) as pool:
+        job = pool.submit(run_shear_deck, deck)
+        ours = ShearTest(state, app, law, tmp_path_factory.mktemp("ours"), snapshots_at=[], phi_uw_deg=PHI_UW_DEG,
+                         **SHEAR).run().record
+        ours8 = ShearTest(state, app, paper_law(8.0), tmp_path_factory.mktemp("ours8"), snapshots_at=[],
+                          phi_uw_deg=PHI_UW_DEG, **SHEAR).run().record
+        lmp = job.result()
     return deck, lmp, ours, ours8
 
 
@@ -257,6 +285,127 @@ def test_apparent_ratio_matches_ours_over_the_first_millimetre(both_runs):
 
 @pytest.mark.lammps
 @needs_lmp
+def test_true_ratio_and_plane_contacts_match_ours_over_the_first_millimetre(both_runs):
+    _, lmp, ours, ours8 = both_runs
+    x = ours["x_m"]
+    m = x > 0
+    plateau = x[m] >= PLATEAU_FROM_M
+    got = np.interp(x[m], lmp["x_m"], lmp["ratio_true"])
+    diff = got - ours["ratio_true"][m]
+    assert np.sqrt(np.mean(diff**2)) < TRUE_RMS_TOL
+    assert abs(diff[plateau].mean()) < TRUE_PLATEAU_TOL
+    assert np.abs(diff).max() < TRUE_MAX_TOL
+    assert got[plateau].min() > 0.25                 # a real curve: the plane carries shear
+    wrong = ours8["ratio_true"][m] - ours["ratio_true"][m]
+    assert np.sqrt(np.mean(wrong**2)) > TRUE_RMS_TOL and abs(wrong[plateau].mean()) > 2 * TRUE_PLATEAU_TOL
+    # the true ratio is the plane's, not the box's: below the apparent ratio where the
+    # specimen dilates (box friction on the rising plate adds to the load cell's force)
+    assert lmp["ratio_true"][lmp["x_m"] >= PLATEAU_FROM_M].mean() < lmp["ratio_apparent"][
+        lmp["x_m"] >= PLATEAU_FROM_M].mean()
+    n = np.interp(x[m], lmp["x_m"], lmp["contacts_across_plane"])
+    assert abs(n[plateau].mean() - ours["contacts_across_plane"][m][plateau].mean()) < CONTACTS_PLATEAU_TOL
+    assert np.all(lmp["contacts_across_plane"] == np.round(lmp["contacts_across_plane"]))
+    assert lmp["contacts_across_plane"].min() >= 5
+
+
+@pytest.mark.lammps
+@needs_lmp
+def test_corrected_ratio_and_dilatancy_as_ours(both_runs):
+    _, lmp, ours, _ = both_runs
+    x, y = lmp["x_m"], lmp["y_m"]
+    np.testing.assert_array_equal(lmp["dilatancy_rate"], dilatancy_rate(x, y))
+    np.testing.assert_array_equal(lmp["ratio_corrected"],
+                                  corrected_ratio(lmp["ratio_apparent"], lmp["dilatancy_rate"], PHI_UW_DEG))
+    # the specimen dilates on the plateau, so eq. (1) applies: below the apparent ratio
+    pl = x >= PLATEAU_FROM_M
+    assert np.mean(lmp["dilatancy_rate"][pl]) > 0.05
+    assert np.all(lmp["ratio_corrected"][pl & (lmp["dilatancy_rate"] > 0)]
+                  < lmp["ratio_apparent"][pl & (lmp["dilatancy_rate"] > 0)])
+    # the paper's claim, in LAMMPS as in ours: the correction brings the apparent ratio to
+    # the true one (measured on the plateau: mean a - t 0.043, c - t 0.018; ours 0.034, 0.013)
+    a, c, t = lmp["ratio_apparent"][pl], lmp["ratio_corrected"][pl], lmp["ratio_true"][pl]
+    assert abs(np.mean(c - t)) < 0.6 * abs(np.mean(a - t))
+    # and it is the same correction as ours: corrected ratios agree as the apparent ones do
+    # (measured RMS 0.040, max 0.108)
+    m = ours["x_m"] > 0
+    diff = np.interp(ours["x_m"][m], x, lmp["ratio_corrected"]) - ours["ratio_corrected"][m]
+    assert np.sqrt(np.mean(diff**2)) < RMS_TOL
+
+
+def _write_dump(path, kind, frames):
+    """A LAMMPS text dump: ``kind`` 'local' or 'atoms'; frames: step -> (columns, rows)."""
+    out = []
+    for step, (cols, rows) in frames.items():
+        head = "ENTRIES" if kind == "local" else "ATOMS"
+        out += ["ITEM: TIMESTEP", str(step), f"ITEM: NUMBER OF {head if kind == 'atoms' else 'ENTRIES'}",
+                str(len(rows)), "ITEM: BOX BOUNDS ff ff pp", "0 1", "0 1", "-1 1", f"ITEM: {head} " + " ".join(cols)]
+        out += [" ".join(repr(float(v)) for v in row) for row in rows]
+    path.write_text("\n".join(out) + "\n")
+
+
+def test_plane_sums_take_the_force_on_the_rod_above_from_touching_rod_pairs(tmp_path):
+    """Hand-made dumps: which pairs count, with which sign, summed over a record's samples."""
+    y_plane = 0.03
+    rods = [[1, 0.010, 0.034, 0.005], [2, 0.010, 0.025, 0.005], [3, 0.020, 0.026, 0.005], [4, 0.020, 0.035, 0.005]]
+    cols = ["c_id[1]", "c_id[2]", "c_f[1]", "c_f[2]", "c_f[3]", "c_f[4]", "c_f[5]"]
+    # columns: id1 id2, normal force on id1 (x, y), its size, tangential force on id1 (x, y)
+    pairs = [
+        [1, 2, 0.0, 100.0, 100.0, 30.0, 0.0],    # across; on the upper rod 1: (30, 100)
+        [3, 4, 0.0, -50.0, 50.0, -10.0, 0.0],    # across, id1 below: on the upper rod 4: (10, 50)
+        [2, 3, 20.0, 0.0, 20.0, 0.0, 5.0],       # both below the plane: no
+        [2, 4, 0.0, 0.0, 0.0, 0.0, 0.0],         # across but not touching (in the cutoff): no
+    ]
+    doubled = [p[:2] + [2 * v for v in p[2:]] for p in pairs]
+    rcols = ["id", "x", "y", "radius"]
+    _write_dump(tmp_path / PLANE_CONTACTS_NAME, "local", {0: (cols, pairs), 5: (cols, doubled), 10: (cols, pairs[:1])})
+    _write_dump(tmp_path / PLANE_RODS_NAME, "atoms", {s: (rcols, rods) for s in (0, 5, 10)})
+    (tmp_path / DECK_META_NAME).write_text(json.dumps({"shear_plane_y_m": y_plane, "mu_disc_disc": 0.3,
+                                                       "phi_uw_deg": 10.0, "n_rods": 4}))
+    s = plane_samples(tmp_path)
+    assert s[0]["sum_fx_plane"] == pytest.approx(40.0) and s[0]["sum_fy_plane"] == pytest.approx(150.0)
+    assert s[0]["contacts_across_plane"] == 2
+    # the record: a start row at step 0 and a row at step 10 over the samples at 5 and 10
+    rows = []
+    for step, x, y, ratio in ((0, 0.0, 0.0, 0.3), (10, 1e-4, 2e-5, 0.35)):
+        row = dict.fromkeys(SERIES_COLUMNS, 0.0)
+        row.update(step=step, x_m=x, y_m=y, ratio_apparent=ratio)
+        rows.append(" ".join(str(row[c]) for c in SERIES_COLUMNS))
+    (tmp_path / SERIES_NAME).write_text("# " + " ".join(SERIES_COLUMNS) + "\n" + "\n".join(rows) + "\n")
+    rec = lammps_time_series(tmp_path)
+    assert set(TIMESERIES_COLUMNS) <= set(rec)
+    assert rec["ratio_true"][0] == pytest.approx(40.0 / 150.0)
+    # a ratio of sums (80 + 30) / (300 + 100), not the mean of the two samples' ratios
+    assert rec["ratio_true"][1] == pytest.approx(110.0 / 400.0)
+    np.testing.assert_array_equal(rec["contacts_across_plane"], [2, 1])
+    assert rec["dilatancy_rate"][1] == pytest.approx(0.2)
+    tan = math.tan(math.radians(10.0))
+    assert rec["ratio_corrected"][1] == pytest.approx(0.35 / (1 + 0.35 * tan))
+
+
+def test_cli_rejects_a_bad_wall_spacing(specimen, tmp_path, capsys):
+    _, _, _, folder = specimen
+    code = main(["export-lammps", str(folder), "-o", str(tmp_path / "out"), "--wall-spacing-mm", "-1"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--wall-spacing-mm" in err and len(err.strip().splitlines()) == 1
+
+
+def test_cli_wall_spacing_sets_the_particle_rows(specimen, tmp_path):
+    _, _, _, folder = specimen
+    for spacing in (0.1, 0.2):
+        out = tmp_path / f"s{spacing}"
+        assert main(["export-lammps", str(folder), "-o", str(out), "--wall-spacing-mm", str(spacing), "--quiet"]) == 0
+        pts = _particles(out)
+        low = pts["type"] == 2
+        row = low & (np.abs(pts["xy"][:, 1] + pts["r"]) < 1e-12) & (pts["xy"][:, 0] > 0.01) & (pts["xy"][:, 0] < 0.1)
+        floor = np.sort(pts["xy"][row, 0])       # the floor's row, its centres a radius below y = 0
+        assert floor.size > 100
+        # centres along the floor sit at the requested spacing (or just below it)
+        gaps = np.diff(floor)
+        assert gaps.max() <= spacing * 1e-3 * (1 + 1e-9) and gaps.max() > 0.95 * spacing * 1e-3
+
+
+@pytest.mark.lammps
+@needs_lmp
 def test_cli_export_and_run(specimen, tmp_path, capsys):
     _, _, _, folder = specimen
     out = tmp_path / "deck"
@@ -269,4 +418,6 @@ def test_cli_export_and_run(specimen, tmp_path, capsys):
     series = read_lammps_series(out)
     assert rec["x_m"].size == series["x_m"].size == 3     # start and two records of 0.05 mm
     assert rec["x_m"][-1] == pytest.approx(1e-4, rel=1e-3)  # fix move linear (no ramp)
+    assert np.isfinite(rec["ratio_true"]).all() and rec["contacts_across_plane"].min() > 0
+    assert set(TIMESERIES_COLUMNS) - {"step"} <= set(rec)
     assert (out / "export.json").exists()
