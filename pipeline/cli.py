@@ -25,6 +25,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "track": ("pipeline.cli_track", "track every rod from the photo before shearing into a later photo"),
     "run": ("pipeline.cli_run", "run the whole chain on a case folder -> figures and report"),
     "export-lammps": ("pipeline.cli_export", "write a LAMMPS deck of the settled specimen's shear test"),
+    "sweep": ("pipeline.cli_sweep", "run the model stages for every combination of parameters on Dask"),
+    "calibrate": ("pipeline.cli_calibrate", "fit parameters so the model matches the apparatus record"),
 }
 
 EXIT_USER_ERROR = 2

@@ -1499,8 +1499,12 @@ def _specimen_window(xy_m, r_m, bodies, poses=None, pad: float = 0.04):
 # --------------------------------------------------------------------------------------
 # Writing
 # --------------------------------------------------------------------------------------
-def save_figure(fig: Figure, path_without_suffix, vector: bool = False, dpi: int = PNG_DPI) -> list[Path]:
+def save_figure(fig: Figure, path_without_suffix, vector: bool = False, dpi: int = PNG_DPI,
+                formats: tuple[str, ...] | None = None) -> list[Path]:
     """Write ``PATH.png`` (and ``PATH.svg`` with ``vector``) atomically.
+
+    ``formats`` (e.g. ``("png", "pdf")``) replaces the PNG/SVG choice. Metadata are fixed
+    (no dates), so the same figure gives the same bytes.
 
     Returns
     -------
@@ -1512,7 +1516,9 @@ def save_figure(fig: Figure, path_without_suffix, vector: bool = False, dpi: int
     out = []
     from pipeline.stages import atomic_write
 
-    for fmt in ("png", "svg") if vector else ("png",):
+    if formats is None:
+        formats = ("png", "svg") if vector else ("png",)
+    for fmt in formats:
         final = base.with_name(base.name + f".{fmt}")
 
         def write(tmp, fmt=fmt):
@@ -1528,6 +1534,8 @@ def _metadata(fmt: str) -> dict:
     # fixed metadata so repeated runs give identical files (no creation date)
     if fmt == "svg":
         return {"Date": None, "Creator": "rodshear"}
+    if fmt == "pdf":
+        return {"CreationDate": None, "Creator": "rodshear"}
     return {"Software": "rodshear (matplotlib)"}
 
 

@@ -33,6 +33,7 @@ from dem.apparatus import Apparatus
 from dem.model import ContactLaw, ContactParams
 from dem.settle import settle
 from dem.shear import ShearTest
+from pipeline.stages import atomic_write, write_text
 
 log = logging.getLogger(__name__)
 
@@ -46,16 +47,23 @@ NOISE_FORCE_FRACTION = 0.01
 PHOTO_X_M = (0.002, 0.004, 0.006)
 
 
-def lab_law() -> ContactLaw:
-    """The laboratory's contact law: not the model's (see the module docstring)."""
+def lab_law(phi_mu_deg: float = LAB_PHI_MU_DEG, phi_uw_deg: float = LAB_PHI_UW_DEG,
+            stiffness_factor: float = LAB_STIFFNESS_FACTOR, phi_plate_deg: float | None = None) -> ContactLaw:
+    """The laboratory's contact law: not the model's (see the module docstring).
+
+    The defaults are the shipped samples' laboratory. A test that needs a "laboratory" made
+    by the model itself (e.g. calibration with a known friction angle) passes the model's
+    constants: ``stiffness_factor=1`` and ``phi_plate_deg`` the model's rod-plate angle
+    (None: the plate has the interparticle angle ``phi_mu_deg``). Angles in degrees.
+    """
     def params(phi):
-        return ContactParams.from_angle(9.0e9 * LAB_STIFFNESS_FACTOR, 3.0e8 * LAB_STIFFNESS_FACTOR, 7.9e4, 1.4e4, phi)
-    return ContactLaw(disc_disc=params(LAB_PHI_MU_DEG), disc_box=params(LAB_PHI_UW_DEG),
-                      disc_plate=params(LAB_PHI_MU_DEG))
+        return ContactParams.from_angle(9.0e9 * stiffness_factor, 3.0e8 * stiffness_factor, 7.9e4, 1.4e4, phi)
+    return ContactLaw(disc_disc=params(phi_mu_deg), disc_box=params(phi_uw_deg),
+                      disc_plate=params(phi_mu_deg if phi_plate_deg is None else phi_plate_deg))
 
 
 def _case_toml(px_per_cm: float, distortion=(-0.02, 0.0), photo_x=PHOTO_X_M, width_m: float = 0.20,
-               lower_depth_m: float = 0.05, x_max: float = 0.01, phis=(16, 8)) -> str:
+               lower_depth_m: float = 0.05, x_max: float = 0.01, phis=(16, 8), phi_uw_deg: float = LAB_PHI_UW_DEG) -> str:
     lines = [
         "# A rendered sample case: see ../README.md for how it was made.",
         "[photos]", 'before = "before.jpg"',
@@ -67,7 +75,7 @@ def _case_toml(px_per_cm: float, distortion=(-0.02, 0.0), photo_x=PHOTO_X_M, wid
         "# the lens's radial coefficients, as a checkerboard calibration would give them",
         f"distortion = [{distortion[0]:g}, {distortion[1]:g}]",
         "", "[apparatus]", f"width_m = {width_m:g}", f"lower_depth_m = {lower_depth_m:g}",
-        "", "[material]", f"phi_mu_deg = [{', '.join(f'{p:g}' for p in phis)}]", f"phi_uw_deg = {LAB_PHI_UW_DEG:g}",
+        "", "[material]", f"phi_mu_deg = [{', '.join(f'{p:g}' for p in phis)}]", f"phi_uw_deg = {phi_uw_deg:g}",
         "", "[test]", "surcharge_Pa = 49000.0", f"x_max_m = {x_max:g}",
     ]
     return "\n".join(lines) + "\n"
@@ -75,12 +83,15 @@ def _case_toml(px_per_cm: float, distortion=(-0.02, 0.0), photo_x=PHOTO_X_M, wid
 
 def make_case(out: Path, seed: int, px_per_cm: float = 40.0, x_max: float = 0.01, rate: float = 0.02,
               height_m: float = 0.10, width_m: float = 0.20, lower_depth_m: float = 0.05, photo_x=PHOTO_X_M,
-              phis=(16, 8)) -> dict:
+              phis=(16, 8), lab_phi_mu_deg: float = LAB_PHI_MU_DEG, lab_phi_uw_deg: float = LAB_PHI_UW_DEG,
+              lab_stiffness_factor: float = LAB_STIFFNESS_FACTOR, lab_phi_plate_deg: float | None = None) -> dict:
     """Make one case folder; returns a short description.
 
     ``width_m``, ``height_m`` (specimen), ``lower_depth_m``, ``photo_x`` (shear displacements
     of the photos, m), ``x_max`` (end of the laboratory test and of the model's) and ``phis``
     (friction angles the case asks the model to run) size smaller cases for tests.
+    ``lab_*`` are the laboratory's constants (:func:`lab_law`; the defaults make the shipped
+    samples); the case file's ``phi_uw_deg`` is ``lab_phi_uw_deg``.
     """
     from imaging.packing import bidisperse_packing
     from imaging.render import RenderOptions, render_specimen
@@ -90,11 +101,11 @@ def make_case(out: Path, seed: int, px_per_cm: float = 40.0, x_max: float = 0.01
     rng = np.random.default_rng(seed)
     pk = bidisperse_packing(width_m=width_m, height_m=height_m, rng=seed)
     app = Apparatus(width=width_m, lower_depth=lower_depth_m, upper_height=height_m - lower_depth_m + 0.03)
-    law = lab_law()
+    law = lab_law(lab_phi_mu_deg, lab_phi_uw_deg, lab_stiffness_factor, lab_phi_plate_deg)
     lab = settle(pk.xy_m, pk.r_m, app, law, max_time_s=1.0).state
     with tempfile.TemporaryDirectory() as tmp:
         res = ShearTest(lab, app, law, tmp, rate=rate, x_max=x_max, record_every=5e-5, snapshots_at=photo_x,
-                        phi_uw_deg=LAB_PHI_UW_DEG).run()
+                        phi_uw_deg=lab_phi_uw_deg).run()
         snaps = {}
         for x in photo_x:
             with np.load(Path(tmp) / "snapshots" / f"x{round(x * 1e4):03d}.npz", allow_pickle=False) as s:
@@ -131,8 +142,7 @@ def make_case(out: Path, seed: int, px_per_cm: float = 40.0, x_max: float = 0.01
         name = f"x{round(x * 1e4):03d}"
         photo(name, xy, np.mod(marker0 + rot, 360.0), s["x_m"], plate_bottom(s["plate"]))
         truth = np.column_stack([np.arange(len(th0)), xy0, xy - xy0, rot])
-        np.savetxt(out / "truth" / f"{name}_motion.csv", truth, delimiter=",", comments="", fmt="%.9g",
-                   header="id,x0_m,y0_m,dx_m,dy_m,dtheta_deg")
+        _savetxt(out / "truth" / f"{name}_motion.csv", truth, "id,x0_m,y0_m,dx_m,dy_m,dtheta_deg")
     rec = res.record
     keep = np.searchsorted(rec["x_m"], np.arange(0.0, x_max + 1e-12, 1e-4))
     keep = np.clip(keep, 0, len(rec["x_m"]) - 1)
@@ -141,15 +151,19 @@ def make_case(out: Path, seed: int, px_per_cm: float = 40.0, x_max: float = 0.01
         rec["x_m"][keep], rec["y_m"][keep] + rng.normal(0, NOISE_Y_M, keep.size),
         rec["force_upper_N_per_m"][keep] + rng.normal(0, NOISE_FORCE_FRACTION * n_load, keep.size),
     ])
-    np.savetxt(out / "apparatus.csv", apparatus, delimiter=",", comments="", fmt="%.9g",
-               header="x_m,y_m,shear_force_N_per_m")
-    (out / "case.toml").write_text(_case_toml(px_per_cm, base.distortion, photo_x, width_m, lower_depth_m, x_max, phis))
-    info = {"seed": seed, "n_rods": int(len(pk.r_m)), "px_per_cm": px_per_cm, "lab_phi_mu_deg": LAB_PHI_MU_DEG,
-            "lab_phi_uw_deg": LAB_PHI_UW_DEG, "lab_stiffness_factor": LAB_STIFFNESS_FACTOR,
+    _savetxt(out / "apparatus.csv", apparatus, "x_m,y_m,shear_force_N_per_m")
+    write_text(out / "case.toml", _case_toml(px_per_cm, base.distortion, photo_x, width_m, lower_depth_m, x_max, phis,
+                                             lab_phi_uw_deg))
+    info = {"seed": seed, "n_rods": int(len(pk.r_m)), "px_per_cm": px_per_cm, "lab_phi_mu_deg": lab_phi_mu_deg,
+            "lab_phi_uw_deg": lab_phi_uw_deg, "lab_stiffness_factor": lab_stiffness_factor,
             "lab_peak_ratio_apparent": res.summary["peak_ratio_apparent"],
             "lab_residual_ratio_apparent": res.summary["residual_ratio_apparent"]}
-    (out / "truth" / "lab.json").write_text(json.dumps(info, indent=2))
+    write_text(out / "truth" / "lab.json", json.dumps(info, indent=2))
     return info
+
+
+def _savetxt(path: Path, table: np.ndarray, header: str) -> None:
+    atomic_write(path, lambda tmp: np.savetxt(tmp, table, delimiter=",", comments="", fmt="%.9g", header=header))
 
 
 def main(argv=None) -> int:

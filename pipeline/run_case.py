@@ -314,7 +314,7 @@ class _QueueBars:
 
 def _model_chain(job, bars=None, progress_queue=None) -> list[StageResult]:
     """Settle and shear for one friction angle (a process-pool task: arguments are plain data)."""
-    from pipeline.model_stages import run_settle, run_shear
+    from pipeline.model_stages import run_settle
 
     phi, particles, out, cfg, shear_cfg, force = job
     bars = bars or (_QueueBars(progress_queue) if progress_queue is not None else _no_progress)
@@ -332,22 +332,39 @@ def _model_chain(job, bars=None, progress_queue=None) -> list[StageResult]:
                        outputs=["state.npz"])]
     sc = json.loads(json.dumps(shear_cfg))
     sc["material"]["phi_mu_deg"] = phi
+    chain.append(shear_stage(f"shear_{tag}", out / f"settle_{tag}", out / f"shear_{tag}", sc,
+                             settle_settings["run"], force, bars))
+    return chain
+
+
+def shear_stage(name: str, settle_dir: Path, folder: Path, shear_cfg: dict, run_settings: dict, force: bool = False,
+                bars=None) -> StageResult:
+    """The shear test of a settled state as a cached stage that resumes from its checkpoint.
+
+    ``shear_cfg`` is the configuration with the friction angle to use in
+    ``material.phi_mu_deg``; ``run_settings`` the ``run`` keys that enter the stage's key.
+    The stage is complete only with every file a later stage reads (record, summary, final
+    state and every snapshot); checkpoints of another run are dropped first.
+    """
+    from pipeline.model_stages import run_shear
+
+    bars = bars or _no_progress
+    sc = shear_cfg
+    phi = float(sc["material"]["phi_mu_deg"])
 
     def do_shear(folder: Path):
-        with bars(f"shear {tag}", sc["test"]["x_max_m"] * 100, "cm") as bar:
-            return run_shear(out / f"settle_{tag}", folder, sc, phi_mu_deg=phi, resume=True,
+        with bars(name.replace("_", " "), sc["test"]["x_max_m"] * 100, "cm") as bar:
+            return run_shear(settle_dir, folder, sc, phi_mu_deg=phi, resume=True,
                              progress=lambda x, xm: bar.to(x * 100))
 
-    shear_settings = {k: sc[k] for k in ("material", "test")}
-    shear_settings["run"] = settle_settings["run"]
-    shear_inputs = [out / f"settle_{tag}" / "state.npz"]
-    _drop_foreign_checkpoints(out / f"shear_{tag}", shear_inputs, shear_settings, force)
-    # every file a later stage reads: a stage is redone if one of them has gone
+    settings = {k: sc[k] for k in ("material", "test")}
+    settings["run"] = run_settings
+    inputs = [Path(settle_dir) / "state.npz"]
+    _drop_foreign_checkpoints(folder, inputs, settings, force)
     snaps = ["A", "C"] + [photo_tag(x) for x in sc["test"]["snapshots_m"]]
-    chain.append(run_stage(f"shear_{tag}", out / f"shear_{tag}", shear_inputs, shear_settings, do_shear, force,
-                           outputs=["timeseries.csv", "summary.json", "final_state.npz"]
-                           + [f"snapshots/{n}.npz" for n in snaps]))
-    return chain
+    return run_stage(name, folder, inputs, settings, do_shear, force,
+                     outputs=["timeseries.csv", "summary.json", "final_state.npz"]
+                     + [f"snapshots/{n}.npz" for n in snaps])
 
 
 def _drop_foreign_checkpoints(folder: Path, inputs: list, settings: dict, force: bool) -> None:
@@ -445,14 +462,24 @@ def _px_per_m(particles: Path) -> float | None:
 
 
 def _compare(out: Path, tag: str, during: list[dict], folder: Path) -> dict:
+    return compare_snapshots(out / f"settle_{tag}", out / f"shear_{tag}", out / "track", during, folder)
+
+
+def compare_snapshots(settle_dir: Path, shear_dir: Path, track_dir: Path, during: list[dict], folder: Path) -> dict:
+    """Compare the shear test's snapshots with the tracked photos; writes ``compare_xNNN.csv``
+    and ``metrics.csv`` into ``folder`` and returns ``{"rows": metrics rows}``.
+
+    ``settle_dir`` holds ``state.npz``, ``shear_dir`` the ``snapshots/`` (A and one per photo),
+    ``track_dir`` the ``tracks_xNNN.csv`` of every photo in ``during``.
+    """
     from dem import io as dem_io
 
-    meta = dem_io.read_state_file(out / f"settle_{tag}" / "state.npz")
+    meta = dem_io.read_state_file(Path(settle_dir) / "state.npz")
     app = meta.metadata["apparatus"]
     plane = app["lower_depth"] + 0.5 * app["gap"]
     state = meta.state
     half = cmp.SHEAR_ZONE_HALF_WIDTH_D * 2.0 * float(state.discs.r.max())
-    snaps = out / f"shear_{tag}" / "snapshots"
+    snaps = Path(shear_dir) / "snapshots"
     with np.load(snaps / "A.npz", allow_pickle=False) as a:
         snap_a = dict(a)
     rows = []
@@ -461,7 +488,7 @@ def _compare(out: Path, tag: str, during: list[dict], folder: Path) -> dict:
         with np.load(snaps / f"{name}.npz", allow_pickle=False) as s:
             snap_x = dict(s)
         d_sim, rot_sim = cmp.model_motion(snap_a, snap_x)
-        tr = np.atleast_1d(np.genfromtxt(out / "track" / f"tracks_{name}.csv", delimiter=",", names=True,
+        tr = np.atleast_1d(np.genfromtxt(Path(track_dir) / f"tracks_{name}.csv", delimiter=",", names=True,
                                          dtype=None, encoding="utf-8", missing_values="", filling_values=np.nan))
         track = {"id": tr["id"], "dx_m": tr["dx_m"], "dy_m": tr["dy_m"], "dtheta_deg": tr["dtheta_deg"],
                  "quality": tr["quality"]}
