@@ -20,18 +20,15 @@ from pathlib import Path
 
 
 def add_arguments(parser):
+    from pipeline.cli_common import add_cluster_arguments
+
     from pipeline.calibrate import DEFAULT_COARSE, DEFAULT_ROUNDS
 
     parser.add_argument("case", metavar="CASE_DIR", help="case folder with case.toml, photos and apparatus.csv")
     parser.add_argument("--fit", action="append", default=[], required=True, metavar="SECTION.KEY[=LO:HI]",
                         help="a key to fit and its range (repeatable), e.g. material.phi_mu_deg=6:20")
     parser.add_argument("-o", "--out", required=True, help="output folder")
-    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                        help="address of an existing Dask scheduler (tcp://host:port); default a local cluster")
-    parser.add_argument("--workers", type=int, default=None, help="worker processes of the local cluster "
-                        "(default: one per core)")
-    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                        help="override a case-file key for every evaluation (repeatable)")
+    add_cluster_arguments(parser, per="evaluation")
     parser.add_argument("--coarse", type=int, default=DEFAULT_COARSE,
                         help=f"grid values per key of the coarse search (default {DEFAULT_COARSE})")
     parser.add_argument("--rounds", type=int, default=DEFAULT_ROUNDS,

@@ -15,6 +15,16 @@ def add_config_arguments(parser):
     parser.add_argument("--verbose-json", action="store_true", help="print the full report as JSON")
 
 
+def add_cluster_arguments(parser, per: str = "run"):
+    """``--scheduler ADDRESS``, ``--workers N`` and ``--set`` for the commands that run on Dask."""
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="address of an existing Dask scheduler (tcp://host:port); default a local cluster")
+    parser.add_argument("--workers", type=int, default=None, help="worker processes of the local cluster "
+                        "(default: one per core)")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help=f"override a case-file key for every {per} (repeatable)")
+
+
 class _Bar:
     def __init__(self, bar):
         self.bar = bar

@@ -52,25 +52,14 @@ def _write_csv(path: Path, series: dict) -> None:
 
 
 def run(args) -> int:
-    from dem import io as dem_io
-    from dem.apparatus import Apparatus
-    from dem.errors import DEMError
     from dem.lammps_shear import export_shear_deck, run_shear_deck
     from dem.shear import git_revision, versions
-    from pipeline.model_stages import contact_law
+    from pipeline.model_stages import contact_law, load_settled
     from pipeline.stages import write_json
 
     cfg = load_config(args.meta, args.set)
     phis = friction_angles(cfg)
-    settled = Path(args.settled)
-    path = settled / "state.npz" if settled.is_dir() else settled
-    if not path.is_file():
-        raise DEMError(f"no settled state at {path}; run `rodshear settle` first")
-    loaded = dem_io.read_state_file(path)
-    app_meta = loaded.metadata.get("apparatus")
-    if not app_meta:
-        raise DEMError(f"{path} has no apparatus record; it was not written by `rodshear settle`")
-    app = Apparatus(**app_meta)
+    loaded, app, path = load_settled(args.settled)
     law = contact_law(cfg, phis[0])
     t = cfg["test"]
     out = Path(args.out)

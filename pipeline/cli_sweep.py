@@ -20,16 +20,13 @@ from pathlib import Path
 
 
 def add_arguments(parser):
+    from pipeline.cli_common import add_cluster_arguments
+
     parser.add_argument("cases", nargs="+", metavar="CASE_DIR", help="case folder(s) with case.toml and photos")
     parser.add_argument("--vary", action="append", default=[], metavar="SECTION.KEY=V1,V2,...", required=True,
                         help="a varied key and its values (repeatable), e.g. material.phi_mu_deg=8,12,16 or seed=1,2")
     parser.add_argument("-o", "--out", required=True, help="output folder")
-    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                        help="address of an existing Dask scheduler (tcp://host:port); default a local cluster")
-    parser.add_argument("--workers", type=int, default=None, help="worker processes of the local cluster "
-                        "(default: one per core)")
-    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                        help="override a case-file key for every run (repeatable)")
+    add_cluster_arguments(parser, per="run")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

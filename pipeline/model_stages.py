@@ -156,10 +156,14 @@ def run_settle(particles_csv, out_dir, cfg: dict, progress=None) -> dict:
     return report
 
 
-def run_shear(settled_dir, out_dir, cfg: dict, phi_mu_deg: float | None = None, resume: bool = False,
-              progress=None) -> dict:
-    """Run the direct shear test on a settled state; returns the test summary."""
-    _output_folder(out_dir)
+def load_settled(settled_dir):
+    """The state written by ``rodshear settle`` (its folder or ``state.npz``) and its apparatus.
+
+    Returns
+    -------
+    (dem.io.LoadedState, Apparatus, Path)
+        The checked state file's content, the apparatus it was settled in, the file's path.
+    """
     settled = Path(settled_dir)
     path = settled / "state.npz" if settled.is_dir() else settled
     if not path.is_file():
@@ -168,7 +172,14 @@ def run_shear(settled_dir, out_dir, cfg: dict, phi_mu_deg: float | None = None, 
     app_meta = loaded.metadata.get("apparatus")
     if not app_meta:
         raise DEMError(f"{path} has no apparatus record; it was not written by `rodshear settle`")
-    app = Apparatus(**app_meta)
+    return loaded, Apparatus(**app_meta), path
+
+
+def run_shear(settled_dir, out_dir, cfg: dict, phi_mu_deg: float | None = None, resume: bool = False,
+              progress=None) -> dict:
+    """Run the direct shear test on a settled state; returns the test summary."""
+    _output_folder(out_dir)
+    loaded, app, _ = load_settled(settled_dir)
     law = contact_law(cfg, phi_mu_deg)
     t = cfg["test"]
     test = ShearTest(loaded.state, app, law, out_dir, rate=t["rate_m_per_s"], x_max=t["x_max_m"],

@@ -20,3 +20,12 @@ def real_images() -> Path:
     if not REAL_IMAGES.is_dir():
         pytest.skip(f"real images not found at {REAL_IMAGES} (set RODSHEAR_REAL_IMAGES to its path)")
     return REAL_IMAGES
+
+
+@pytest.fixture(scope="module")
+def dask_cluster():
+    """A two-worker Dask LocalCluster (one single-threaded process per worker) for a module."""
+    from pipeline.sweep import local_cluster
+
+    with local_cluster(2) as cluster:
+        yield cluster

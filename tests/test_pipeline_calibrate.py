@@ -34,11 +34,8 @@ def case(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def cluster():
-    from pipeline.sweep import local_cluster
-
-    with local_cluster(2) as c:
-        yield c
+def cluster(dask_cluster):
+    return dask_cluster
 
 
 @pytest.fixture(scope="module")
