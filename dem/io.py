@@ -80,9 +80,11 @@ __all__ = [
     "VTKSeries",
     "contact_lines",
     "atomic_write",
+    "load_checkpoint",
     "load_state",
     "read_state_file",
     "remove_temporaries",
+    "save_checkpoint",
     "save_state",
     "write_pvd",
     "write_vtk_snapshot",
@@ -703,3 +705,58 @@ class VTKSeries:
             self.entries[kind].append((t, file))
             write_pvd(self.pvd_paths[kind], self.entries[kind])
         return files
+
+
+# --------------------------------------------------------------------------------------
+# Checkpoints: the latest state of a long run and the one before it
+# --------------------------------------------------------------------------------------
+def previous_checkpoint(path) -> Path:
+    """Where the checkpoint before ``path`` is kept: ``name.prev.npz`` beside it."""
+    path = Path(path)
+    return path.with_name(path.name[: -len(".npz")] + ".prev.npz" if path.name.endswith(".npz")
+                          else path.name + ".prev")
+
+
+def save_checkpoint(path, state: State, *, law: ContactLaw | None = None, metadata: dict | None = None) -> Path:
+    """Save a checkpoint, keeping the previous one (renamed to :func:`previous_checkpoint`).
+
+    The rename comes first and the new file is written atomically, so at every instant one
+    complete checkpoint exists.
+    """
+    path = Path(path)
+    if path.exists():
+        os.replace(path, previous_checkpoint(path))
+    return save_state(path, state, law=law, metadata=metadata)
+
+
+def load_checkpoint(path, accept=None, what: str = "the run") -> LoadedState | None:
+    """The newest sound checkpoint of ``path`` and the one before it, or None.
+
+    A damaged one (truncated, corrupted, another format version) is refused with a logged
+    one-line message and deleted, and the previous one is tried, then none. ``accept(loaded)``
+    may return a reason (str) to pass over a sound checkpoint (logged), or raise to refuse
+    resuming at all.
+    """
+    candidates = [Path(path), previous_checkpoint(path)]
+    for n, ck in enumerate(candidates):
+        if not ck.exists():
+            continue
+        fallback = "the previous checkpoint" if n == 0 else f"the start of {what}"
+        try:
+            loaded = read_state_file(ck)
+        except DEMError as exc:
+            log.warning("refused checkpoint: %s; falling back to %s", exc, fallback)
+            ck.unlink(missing_ok=True)
+            continue
+        reason = accept(loaded) if accept is not None else None
+        if reason:
+            log.warning("refused checkpoint %s: %s; falling back to %s", ck, reason, fallback)
+            continue
+        return loaded
+    return None
+
+
+def remove_checkpoints(path) -> None:
+    """Delete a checkpoint and the one before it (a finished or restarted run)."""
+    for ck in (Path(path), previous_checkpoint(path)):
+        ck.unlink(missing_ok=True)

@@ -19,13 +19,17 @@ ends when the assembly is in equilibrium:
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
+from dem import io as dem_io
 from dem.apparatus import GRAVITY, Apparatus
 from dem.engine import Simulation
 from dem.errors import DEMError
@@ -52,6 +56,13 @@ MAX_DISC_SPEED = 1e-3
 GRAVITY_PHASE_MAX_S = 0.02
 #: Simulated time between equilibrium checks, s (a few hundred contact periods).
 CHECK_INTERVAL_S = 5e-4
+#: Work between checkpoints of a settling run, particle-steps: ~100 s of one core at the
+#: engine's 20-26 M particle-steps/s. Counted in steps, not seconds, so that the
+#: checkpoints (from which even an uninterrupted run restarts) fall on the same steps in
+#: every run. The default specimen (563 rods, ~1.3 M steps) settles before the first one.
+CHECKPOINT_PARTICLE_STEPS = 2.0e9
+#: Tag of a settling checkpoint's metadata.
+CHECKPOINT_TAG = "rodshear-settle-checkpoint-1"
 
 
 class SettleError(DEMError):
@@ -206,10 +217,25 @@ def packing_report(state: State, sim: Simulation, app: Apparatus) -> dict:
             "rattlers": int((~carrying).sum()), "specimen_height_m": bottom}
 
 
+def _settle_key(state: State, law: ContactLaw, dt: float, threads: int, *numbers) -> str:
+    """Digest of what a settling run starts from (a checkpoint of other inputs is not resumed)."""
+    h = hashlib.sha256()
+    d = state.discs
+    for a in (d.xy, d.r, d.theta, d.mass, state.contacts.i, state.contacts.j, state.contacts.delta0):
+        h.update(np.ascontiguousarray(a).tobytes())
+    for b in state.bodies:
+        h.update(b.name.encode())
+        h.update(np.ascontiguousarray(b.vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(law.table()).tobytes())
+    h.update(json.dumps([dt, threads, *numbers]).encode())
+    return h.hexdigest()
+
+
 def settle(xy_m, r_m, app: Apparatus, law: ContactLaw, *, surcharge_Pa: float = 49.0e3, density: float = 2700.0,
            ids=None, group=None, theta=None, gravity: float = GRAVITY, dt: float | None = None,
            unbalanced_tol: float = 1e-4, max_time_s: float = 2.0, ramp_time_s: float = 0.02, threads: int = 1,
-           progress=None) -> SettleResult:
+           progress=None, checkpoint=None, resume: bool = False,
+           checkpoint_particle_steps: float = CHECKPOINT_PARTICLE_STEPS) -> SettleResult:
     """Bring the photo's arrangement to equilibrium without spurious repulsion.
 
     Parameters
@@ -242,6 +268,16 @@ def settle(xy_m, r_m, app: Apparatus, law: ContactLaw, *, surcharge_Pa: float = 
         Numba threads.
     progress : callable, optional
         ``progress(fraction_of_max_time)``.
+    checkpoint : str or Path, optional
+        Checkpoint file (``.npz``). Every ``checkpoint_particle_steps`` of work the state is
+        saved there (the one before kept as ``*.prev.npz``) and the run continues from the
+        saved state, so that a resumed run and an uninterrupted one agree bit for bit. Both
+        are removed when settling ends.
+    resume : bool
+        Continue from ``checkpoint`` when it holds a sound checkpoint of these same inputs
+        (a damaged one is refused and the previous one used; one of other inputs is ignored).
+    checkpoint_particle_steps : float
+        Particle-steps (discs x steps) between checkpoints.
 
     Returns
     -------
@@ -274,6 +310,24 @@ def settle(xy_m, r_m, app: Apparatus, law: ContactLaw, *, surcharge_Pa: float = 
     vmax = 0.0
     converged = False
     ramp_start = None  # phase 1: gravity and the plate's weight only, until at rest
+    key = _settle_key(state, law, sim.dt, threads, surcharge_Pa, unbalanced_tol, max_time_s, ramp_time_s, gravity)
+    checks_per_checkpoint = max(1, int(math.ceil(checkpoint_particle_steps / (state.discs.n * n_check))))
+    n_checks = 0
+    if checkpoint is not None:
+        checkpoint = Path(checkpoint)
+        loaded = None
+        if resume:
+            loaded = dem_io.load_checkpoint(checkpoint, lambda ld: None if ld.metadata.get("tag") == CHECKPOINT_TAG
+                                            and ld.metadata.get("key") == key else "it belongs to other inputs",
+                                            what="settling")
+        if loaded is None:
+            dem_io.remove_checkpoints(checkpoint)
+        else:
+            meta = loaded.metadata
+            ramp_start, vmax, n_checks = meta["ramp_start"], meta["vmax"], meta["n_checks"]
+            history = [tuple(h) for h in meta["history"]]
+            sim = Simulation(loaded.state, law, gravity=g, dt=dt, threads=threads)
+            log.info("settling resumes from %s at t = %.4g s", checkpoint, sim.time)
     while sim.time < max_time_s:
         if ramp_start is None:
             f = 0.0
@@ -301,6 +355,15 @@ def settle(xy_m, r_m, app: Apparatus, law: ContactLaw, *, surcharge_Pa: float = 
         elif f >= 1.0 and at_rest:
             converged = True
             break
+        n_checks += 1
+        if checkpoint is not None and n_checks % checks_per_checkpoint == 0:
+            meta = {"tag": CHECKPOINT_TAG, "key": key, "ramp_start": ramp_start, "vmax": vmax, "n_checks": n_checks,
+                    "history": [list(h) for h in history]}
+            dem_io.save_checkpoint(checkpoint, sim.state, law=law, metadata=meta)
+            # continue from the saved state, exactly as a resumed run does (same lists, same sums)
+            sim = Simulation(dem_io.read_state_file(checkpoint).state, law, gravity=g, dt=dt, threads=threads)
+    if checkpoint is not None:
+        dem_io.remove_checkpoints(checkpoint)
     final = sim.state
     remaining = final.contacts.delta0 > 0
     report = {

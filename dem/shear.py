@@ -32,7 +32,6 @@ import hashlib
 import json
 import logging
 import math
-import os
 import platform
 import shutil
 import subprocess
@@ -59,7 +58,7 @@ DILATANCY_WINDOW_M = 2.0e-4
 CHECKPOINT_EVERY_RECORDS = 20
 #: The latest checkpoint and the one before it (kept in case the latest is damaged).
 CHECKPOINT_FILE = "checkpoint.npz"
-CHECKPOINT_PREV_FILE = "checkpoint.prev.npz"
+CHECKPOINT_PREV_FILE = "checkpoint.prev.npz"  # = dem.io.previous_checkpoint(CHECKPOINT_FILE)
 #: Shear-zone thickness used for the inertial number, in mean rod diameters: shear bands in
 #: 2D granular assemblies are some 5-10 diameters thick, and the thinner band gives the
 #: larger strain rate, so 5 gives the conservative (larger) inertial number.
@@ -315,8 +314,7 @@ class ShearTest:
         self.rows: list[list[float]] = []
         self.k = 0
         if not resume:
-            for name in (CHECKPOINT_FILE, CHECKPOINT_PREV_FILE):
-                (self.out / name).unlink(missing_ok=True)
+            dem_io.remove_checkpoints(self.out / CHECKPOINT_FILE)
         loaded = self._usable_checkpoint() if resume else None
         if loaded is not None:
             meta = loaded.metadata
@@ -351,31 +349,19 @@ class ShearTest:
 
         A damaged (truncated, corrupted, other-version) checkpoint is refused with a logged
         one-line message and deleted; the run falls back to the previous checkpoint, then to
-        the start. A sound checkpoint of other settings is an error: the user asked to resume
-        a different run.
+        the start (:func:`dem.io.load_checkpoint`). A sound checkpoint of other settings is
+        an error: the user asked to resume a different run.
         """
-        candidates = [self.out / CHECKPOINT_FILE, self.out / CHECKPOINT_PREV_FILE]
-        for n, path in enumerate(candidates):
-            if not path.exists():
-                continue
-            fallback = "the previous checkpoint" if n == 0 else "the start of the test"
-            try:
-                loaded = dem_io.read_state_file(path)
-            except DEMError as exc:
-                log.warning("refused checkpoint: %s; falling back to %s", exc, fallback)
-                path.unlink(missing_ok=True)
-                continue
+        def accept(loaded):
             meta = loaded.metadata
             if meta.get("tag") != STATE_FORMAT_TAG or meta.get("config") != self._config_key():
-                raise DEMError(f"{path} belongs to a run with other settings; delete it or run without --resume")
+                raise DEMError(f"{self.out / CHECKPOINT_FILE} belongs to a run with other settings; delete it or "
+                               "run without --resume")
             k = int(meta["k"])
             missing = [j for j in range(k + 1) if not (self.out / "frames" / f"frame{j:05d}.npz").is_file()]
-            if missing:
-                log.warning("refused checkpoint %s: the frames it needs are gone (frame %d); falling back to %s",
-                            path, missing[0], fallback)
-                continue
-            return loaded
-        return None
+            return f"the frames it needs are gone (frame {missing[0]})" if missing else None
+
+        return dem_io.load_checkpoint(self.out / CHECKPOINT_FILE, accept, what="the test")
 
     def _config_key(self) -> dict:
         return {"rate": self.rate, "x_max": self.x_max, "record_every": self.record_every, "ramp": self.ramp,
@@ -441,10 +427,7 @@ class ShearTest:
         state = self.sim.state
         meta = {"tag": STATE_FORMAT_TAG, "config": self._config_key(), "rows": self.rows, "k": self.k,
                 "ref": self.ref, "wall_s": wall}
-        ck, prev = self.out / CHECKPOINT_FILE, self.out / CHECKPOINT_PREV_FILE
-        if ck.exists():
-            os.replace(ck, prev)  # a rename: at every instant one complete checkpoint exists
-        dem_io.save_state(ck, state, law=self.law, metadata=meta)
+        ck = dem_io.save_checkpoint(self.out / CHECKPOINT_FILE, state, law=self.law, metadata=meta)
         # The uninterrupted run restarts from the checkpointed state exactly as a resumed one
         # does, so both rebuild their neighbour lists at the same step and sum forces in the
         # same order: the records agree bit for bit.
@@ -514,8 +497,7 @@ class ShearTest:
         self._write_run_json(completed=True, wall=wall, summary=summary)
         # checkpoints first: a run killed here restarts from the start, not from a
         # checkpoint whose frames are gone
-        for name in (CHECKPOINT_FILE, CHECKPOINT_PREV_FILE):
-            (self.out / name).unlink(missing_ok=True)
+        dem_io.remove_checkpoints(self.out / CHECKPOINT_FILE)
         shutil.rmtree(self.out / "frames", ignore_errors=True)
         return ShearResult(rec, summary, snaps, final)
 

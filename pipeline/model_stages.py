@@ -28,6 +28,8 @@ from pipeline.stages import write_json
 log = logging.getLogger(__name__)
 
 REQUIRED_COLUMNS = ("x_m", "y_m", "r_m", "size_class")
+#: Checkpoint of a long settling run in its stage folder (resumed by the next run of the stage).
+SETTLE_CHECKPOINT = "checkpoint.npz"
 #: Room above the specimen in the upper half when its height is not given, m.
 UPPER_MARGIN_M = 0.02
 
@@ -138,7 +140,8 @@ def run_settle(particles_csv, out_dir, cfg: dict, progress=None) -> dict:
         res = settle(xy, r, app, law, surcharge_Pa=cfg["test"]["surcharge_Pa"], density=cfg["material"]["density_kg_m3"],
                      ids=ids, group=table["size_class"], theta=theta, dt=cfg["test"]["dt_s"],
                      unbalanced_tol=s["unbalanced_ratio"], max_time_s=s["max_time_s"], ramp_time_s=s["surcharge_ramp_s"],
-                     threads=cfg["run"]["threads"], progress=progress)
+                     threads=cfg["run"]["threads"], progress=progress, checkpoint=out / SETTLE_CHECKPOINT,
+                     resume=True)
     except SettleError as exc:
         dem_io.save_state(out / "unsettled_state.npz", exc.state, law=law)
         write_json(out / "settle_report.json", exc.report)

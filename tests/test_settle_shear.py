@@ -226,6 +226,44 @@ def test_interrupted_run_resumes_bit_for_bit(app, truth, tmp_path):
         assert key in run
 
 
+def test_interrupted_settling_resumes_bit_for_bit(app, truth, tmp_path, caplog):
+    """Checkpoints every ~12 checks; an interrupted run resumed from its checkpoint ends in the
+    very state of an uninterrupted one (which also restarts from each checkpoint)."""
+    xy, r = truth
+    photo = digitised(xy, r, 3)
+    law = paper_law(16.0)
+    every = 12 * len(r) * 3000.0  # particle-steps: ~12 equilibrium checks of ~3000 steps
+    ck = tmp_path / "a" / "checkpoint.npz"
+    ck.parent.mkdir()
+    ref = settle(photo, r, app, law, max_time_s=0.5, checkpoint=ck, checkpoint_particle_steps=every)
+    assert not ck.exists()  # removed at the end
+    calls = []
+
+    def interrupt(fraction):
+        calls.append(fraction)
+        if len(calls) == 30:
+            raise KeyboardInterrupt
+
+    ck_b = tmp_path / "b" / "checkpoint.npz"
+    ck_b.parent.mkdir()
+    with pytest.raises(KeyboardInterrupt):
+        settle(photo, r, app, law, max_time_s=0.5, checkpoint=ck_b, checkpoint_particle_steps=every,
+               progress=interrupt)
+    assert ck_b.exists()
+    with caplog.at_level("INFO", logger="dem.settle"):
+        res = settle(photo, r, app, law, max_time_s=0.5, checkpoint=ck_b, checkpoint_particle_steps=every,
+                     resume=True)
+    assert any("settling resumes" in m for m in caplog.messages)  # it did not start afresh
+    assert res.report["steps"] == ref.report["steps"] and ref.report["converged"]
+    for name in ("xy", "v", "omega", "theta"):
+        np.testing.assert_array_equal(getattr(res.state.discs, name), getattr(ref.state.discs, name))
+    np.testing.assert_array_equal(res.state.contacts.delta0, ref.state.contacts.delta0)
+    assert res.report["history"] == ref.report["history"]
+    # a checkpoint of other inputs is not resumed: the run starts afresh and still agrees
+    other = settle(photo * 1.0001, r, app, law, max_time_s=0.5, checkpoint=ck, checkpoint_particle_steps=every)
+    assert other.report["steps"] != ref.report["steps"] or not np.array_equal(other.state.discs.xy, ref.state.discs.xy)
+
+
 def test_blow_up_stops_and_saves_the_state(app, truth, tmp_path):
     xy, r = truth
     law = paper_law(16.0)
