@@ -346,13 +346,23 @@ def _draw_rect(canvas, x0, x1, y0, y1, rgb, tex=None, edge_px=1.5, edge_dark=0.3
     sub += cov[..., None] * val
 
 
-def _draw_disc(canvas, cx, cy, r, rgb, inner_frac=0.0, inner_rgb=None):
+def _disc_window(canvas, cx, cy, r):
+    """Pixel window of a disc (2 px margin) clipped to the canvas: (i0, i1, j0, j1, yy, xx), or
+    None where the disc lies outside; ``yy``, ``xx`` are float32 pixel-centre grids."""
     h, w = canvas.shape[:2]
     i0, i1 = max(int(np.floor(cy - r - 2)), 0), min(int(np.ceil(cy + r + 2)) + 1, h)
     j0, j1 = max(int(np.floor(cx - r - 2)), 0), min(int(np.ceil(cx + r + 2)) + 1, w)
     if i0 >= i1 or j0 >= j1:
-        return
+        return None
     yy, xx = np.mgrid[i0:i1, j0:j1].astype(np.float32)
+    return i0, i1, j0, j1, yy, xx
+
+
+def _draw_disc(canvas, cx, cy, r, rgb, inner_frac=0.0, inner_rgb=None):
+    win = _disc_window(canvas, cx, cy, r)
+    if win is None:
+        return
+    i0, i1, j0, j1, yy, xx = win
     d = np.hypot(xx - cx, yy - cy)
     cov = np.clip(r - d + 0.5, 0.0, 1.0)
     val = np.empty(d.shape + (3,), np.float32)
@@ -435,12 +445,10 @@ def rod_texture(seed: int, amplitude: float = 1.0) -> tuple[np.ndarray, float, t
 
 def _draw_rod(canvas, cx, cy, r, rim, theta_deg, marker_deg, tex, refl, opt, light_xy, marker_var=(1.0, 1.0)):
     """Composite one rod face into the canvas (radiance, ideal frame)."""
-    h, w = canvas.shape[:2]
-    i0, i1 = max(int(np.floor(cy - r - 2)), 0), min(int(np.ceil(cy + r + 2)) + 1, h)
-    j0, j1 = max(int(np.floor(cx - r - 2)), 0), min(int(np.ceil(cx + r + 2)) + 1, w)
-    if i0 >= i1 or j0 >= j1:
+    win = _disc_window(canvas, cx, cy, r)
+    if win is None:
         return
-    yy, xx = np.mgrid[i0:i1, j0:j1].astype(np.float32)
+    i0, i1, j0, j1, yy, xx = win
     dx = xx - np.float32(cx)
     dy = yy - np.float32(cy)
     d = np.sqrt(dx * dx + dy * dy)

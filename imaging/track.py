@@ -1255,10 +1255,7 @@ def track(before: np.ndarray, after: np.ndarray, rods: Rods | None = None, *, px
             nb = [j for j in tree.query_ball_point(rods.xy_px[i], NB_RADIUS_R * r_large) if j != i and ok_idx[j]]
             if len(nb) < 1:
                 continue
-            d = p_fin[nb, :2] / f
-            lo, hi = d.min(axis=0), d.max(axis=0)
-            mid = 0.5 * (lo + hi)
-            wins2[i] = [(mid[0], mid[1], 0.5 * (hi[0] - lo[0]) + half, 0.5 * (hi[1] - lo[1]) + half)]
+            wins2[i] = [_neighbour_window(p_fin[nb, :2] / f, half)]
             sel2.append(i)
         if not sel2:
             break
@@ -1344,10 +1341,7 @@ def track(before: np.ndarray, after: np.ndarray, rods: Rods | None = None, *, px
               if j != i and status[j] == STATUS_OK]
         if len(nb) < NB_MIN:
             continue
-        d = p_fin[nb, :2] / f
-        lo, hi = d.min(axis=0), d.max(axis=0)
-        mid = 0.5 * (lo + hi)
-        wins3[i] = [(mid[0], mid[1], 0.5 * (hi[0] - lo[0]) + half, 0.5 * (hi[1] - lo[1]) + half)]
+        wins3[i] = [_neighbour_window(p_fin[nb, :2] / f, half)]
         sel3.append(i)
     if sel3:
         before_retry = status.copy()
@@ -1455,6 +1449,14 @@ def track(before: np.ndarray, after: np.ndarray, rods: Rods | None = None, *, px
         _check_scale(before, after, rods, res)
     log.info("tracked %d of %d rods in %.2f s", int(ok.sum()), n, t_end - t0)
     return res
+
+
+def _neighbour_window(d: np.ndarray, half: float) -> tuple[float, float, float, float]:
+    """Search window (centre x, y, half-widths x, y) spanning the neighbours' displacements
+    ``d`` (K, 2), widened by ``half`` on each side (coarse pixels)."""
+    lo, hi = d.min(axis=0), d.max(axis=0)
+    mid = 0.5 * (lo + hi)
+    return (mid[0], mid[1], 0.5 * (hi[0] - lo[0]) + half, 0.5 * (hi[1] - lo[1]) + half)
 
 
 def _anchor_links(rods: Rods, d_px: np.ndarray, linked: np.ndarray, r_small: float) -> np.ndarray:
