@@ -151,7 +151,9 @@ def forces(xy, v, omega, r, pairs, s_pairs, d0_pairs, bodies, wall_hist, law, fl
     d0_new = np.array(d0_pairs, dtype=float).copy()
     for c, (i, j) in enumerate(pairs):
         dvec = xy[i] - xy[j]
-        d = np.linalg.norm(dvec)
+        # sqrt(dx^2 + dy^2) rounded as written (np.linalg.norm may round it otherwise): the
+        # overlap a delta0 cancels must be the one every part of the code computes
+        d = np.sqrt(dvec[0] * dvec[0] + dvec[1] * dvec[1])
         delta = r[i] + r[j] - d
         if delta <= 0:
             d0_new[c] = 0.0

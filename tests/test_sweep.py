@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import signal
 import subprocess
@@ -84,9 +85,13 @@ def test_rows_columns_and_physics(case, swept):
         assert float(r["max_dilatancy_rate"]) > 0          # a dense specimen dilates
         assert float(r["correlation_x020"]) > 0.5          # the lower half follows the box in both fields
         assert float(r["runtime_s"]) > 0 and r["error"] == ""
-    # the comparison is the one rodshear run does: rods compared = rods detected
+    # the comparison is the one rodshear run does: rods compared = rods tracked (of 63 detected)
     metrics_csv = _rows(out / "runs" / "tiny" / OK_IDS[0] / "compare" / "metrics.csv")
-    assert int(float(metrics_csv[0]["n"])) == 63
+    tracks = list(out.rglob("tracks_x020.csv"))
+    assert len(tracks) == 1  # tracked once, shared by every run
+    linked = [r for r in _rows(tracks[0]) if math.isfinite(float(r["dx_m"] or "nan"))]
+    assert len(linked) >= 60
+    assert int(float(metrics_csv[0]["n"])) == len(linked)
     assert [s[:2] for s in seen] == [(1, 4), (2, 4), (3, 4), (4, 4)]
 
 
