@@ -10,7 +10,7 @@ Array layouts (internal, N discs, P candidate pairs, W disc-feature candidates)
   parts x, y (accumulators, 64 bytes per disc like PS). The spring torque needs no column:
   the torque of a contact is purely tangential, so spring torque = torque - dashpot torque
 * ghost buffers ``G (T, N, 8)``: FA-like forces a thread leaves for discs of later chunks,
-  ``GR (T, 2)`` the disc range each one holds
+  ``GR (T, >= 2)`` the disc range each one holds (rows padded: one cache line per thread)
 * ``invI (N,)``: 1 / moment of inertia (0 for fixed discs)
 * pair list, CSR by row i, only j > i: ``nstart (N+1)``, ``nj (P)`` int32, ``H (P, 2)``
   = tangential displacement s (m, along t = perp(n)), reference overlap delta0 (m)
@@ -25,12 +25,12 @@ Array layouts (internal, N discs, P candidate pairs, W disc-feature candidates)
   vertex start, vertex count, dof x, dof y, dof rot; ``BM (nb, 7)`` = 1/m, 1/I, m, applied
   fx, fy, torque, gravity flag; ``VL (V, 2)`` body-frame vertices, ``VW (V, 2)`` world
   vertices, ``VR (V, 2)`` world vertices at the last rebuild
-* body force buffers ``BF (T, nb, 9)``: contact force x, y, torque about the body origin,
-  their dashpot parts and their tangential-spring parts, per thread
+* body force buffers ``BF (T, nb [+ pad], 9)``: contact force x, y, torque about the body
+  origin, their dashpot parts and their tangential-spring parts, per thread
 * law ``LAW (3, 5)`` = kn, ks, eta_n, eta_s, mu per contact type; ``FLG (4,)`` int64 =
   friction on elastic normal force, dashpot off while sliding, limit damping, wall arm
   r - delta/2
-* accumulators ``ACC (T, 8)``: 0 external work, 1 viscous dissipation, 2 per-contact slip
+* accumulators ``ACC (T, >= 8)`` (rows padded like GR): 0 external work, 1 viscous dissipation, 2 per-contact slip
   dissipation estimate, 3 disc-disc contacts (last step), 4 disc-wall contacts (last step),
   5 max displacement^2 since rebuild, 6 max speed^2 (last step), 7 energy delivered to the
   tangential springs + sliders (step-mean velocities)
@@ -44,7 +44,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from dem import config
+from dem import _sync, config
 
 if "NUMBA_THREADING_LAYER" not in os.environ:
     # OpenMP is steady on this kind of short fork/join loop; TBB degraded in our measurements.
@@ -355,6 +355,26 @@ def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj,
     :func:`_integrate_rows`. Forces on discs j >= hi go to the ghost buffer G[tid].
     Returns the largest ghost index (-1 if none).
 
+    The loop is compiled three times (:func:`_rows_impl` inlined with constant
+    arguments): the default law (LAMMPS's choices) with and without ghost forces (the
+    last chunk has none), and any other law. Constant options remove their branches
+    and the code they keep alive from the hot loop: ~15% of its time.
+    """
+    if FLG[0] == 0 and FLG[1] == 0 and FLG[2] != 0:
+        if hi == PS2.shape[0]:
+            return _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, LAW, ACC,
+                              0, 0, 1, False)
+        return _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, LAW, ACC,
+                          0, 0, 1, True)
+    return _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, LAW, ACC, FLG[0],
+                      FLG[1], FLG[2], True)
+
+
+@njit(inline="always", error_model="numpy", fastmath=FASTMATH)
+def _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, LAW, ACC, fric_el,
+               dash_off, limit, ghosts):
+    """The body of :func:`_rows`; ``ghosts`` False: no row reaches beyond ``hi``.
+
     The hot loop indexes flat views with unsigned integers: a signed index costs a
     negative-index fix-up and a run-time row stride costs a multiply on every access.
     """
@@ -366,9 +386,6 @@ def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj,
     eta_n = LAW[0, 2]
     eta_s = LAW[0, 3]
     mu = LAW[0, 4]
-    fric_el = FLG[0]
-    dash_off = FLG[1]
-    limit = FLG[2]
     hks = 0.5 * ks
     gmax = -1
     ncont = 0
@@ -460,7 +477,7 @@ def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj,
             fsy = fsp * nx
             fsxi += fsx
             fsyi += fsy
-            if ju < uhi:
+            if not ghosts or ju < uhi:
                 FA[j8] -= fx
                 FA[j8 + _U1] -= fy
                 FA[j8 + _U2] -= armj * ft
@@ -558,7 +575,7 @@ def _integrate_rows(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC):
     sp2 = ACC[tid, 6]
     for i in range(lo, hi):
         for u in range(T):
-            if u != tid and GR[u, 0] <= i and i <= GR[u, 1]:
+            if GR[u, 0] <= i and i <= GR[u, 1]:
                 for k in range(NFA):
                     FA[i, k] += G[u, i, k]
                     G[u, i, k] = 0.0
@@ -716,46 +733,87 @@ def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H,
     return nsteps, 0
 
 
+@njit(cache=True, error_model="numpy")
+def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, ws, WI, WH, BP, BV, BI, BM,
+                  VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks, fuse, GR, SYNC, MS, BD):
+    """The steps of thread t in :func:`run_parallel`; returns (steps_done, status) like run_serial.
+
+    Per step: rows of its chunk (forces on later chunks' discs go to its ghost buffer) |
+    barrier | its halo discs, with the ghost forces of earlier threads; thread 0 also
+    moves the bodies | barrier | every thread takes the same decision to go on, rebuild
+    or stop from the per-thread maxima. MS and BD alternate between two slots by step
+    parity, so a thread writing step n+1's values never overwrites what a slower one is
+    still reading for step n.
+    """
+    T = chunks.shape[0] - 1
+    lo = chunks[t]
+    hi = chunks[t + 1]
+    nb = BF.shape[1]
+    for step in range(nsteps):
+        for b in range(nb):
+            for k in range(9):
+                BF[t, b, k] = 0.0
+        for k in range(3, 7):
+            ACC[t, k] = 0.0
+        _walls(lo, hi, t, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
+        g = _rows(lo, hi, t, fuse[t], dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H, LAW, FLG, ACC)
+        GR[t, 0] = hi
+        GR[t, 1] = g
+        _sync.barrier(SYNC, T)
+        # the halo of chunk t is shared with thread t-1 (which left most of its ghost
+        # forces): the first part of chunk t+1's halo is this thread's
+        h0 = (lo + fuse[t]) // 2 if t > 0 else lo
+        _integrate_rows(h0, fuse[t], t, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC)
+        if t + 1 < T:
+            _integrate_rows(hi, (hi + fuse[t + 1]) // 2, t, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC)
+        par = step & 1
+        MS[par, t, 0] = ACC[t, 5]
+        MS[par, t, 1] = ACC[t, 6]
+        if t == 0:
+            BD[par] = _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC)
+        _sync.barrier(SYNC, T)
+        md2 = 0.0
+        sp2 = 0.0
+        for u in range(T):
+            md2 = max(md2, MS[par, u, 0])
+            if not (MS[par, u, 1] <= sp2):
+                sp2 = MS[par, u, 1]
+        if not (sp2 <= vmax2):
+            return step + 1, 2
+        md = np.sqrt(md2)
+        if 2.0 * md >= skin or md + BD[par] >= skin:
+            return step + 1, 1
+    return nsteps, 0
+
+
 @njit(cache=True, parallel=True, error_model="numpy")
 def run_parallel(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, ws, WI, WH,
                  BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks, fuse, GR):
-    """Like :func:`run_serial` on T = len(chunks) - 1 threads.
+    """Like :func:`run_serial` on T = len(chunks) - 1 threads, in one parallel region.
 
     Thread t owns rows chunks[t]:chunks[t+1] and integrates each of its discs right
     after its row, except the halo discs chunks[t]:fuse[t] that rows of earlier chunks
     reach; forces on discs beyond its rows go to its ghost buffer G[t] (range GR[t]).
-    After the barrier the calling thread adds the ghost forces to the halo discs and
-    integrates them: one parallel region per step.
+    The threads stay in the region for all the steps and meet at two barriers per step
+    (:func:`_thread_steps`). Status 3: the threads did not all start (nothing was
+    changed; run the steps on one thread instead).
     """
     T = chunks.shape[0] - 1
-    for step in range(nsteps):
-        BF[:] = 0.0
-        for t in range(T):
-            for k in range(3, 7):
-                ACC[t, k] = 0.0
-        for t in prange(T):
-            _walls(chunks[t], chunks[t + 1], t, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
-            g = _rows(chunks[t], chunks[t + 1], t, fuse[t], dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H, LAW,
-                      FLG, ACC)
-            GR[t, 0] = chunks[t + 1]
-            GR[t, 1] = g
-        # the halo discs are a few per cent of the work: integrating them here costs less
-        # than a second fork/join per step
-        for t in range(T):
-            _integrate_rows(chunks[t], fuse[t], t, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC)
-        bd = _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC)
-        md2 = 0.0
-        sp2 = 0.0
-        for t in range(T):
-            md2 = max(md2, ACC[t, 5])
-            if not (ACC[t, 6] <= sp2):
-                sp2 = ACC[t, 6]
-        if not (sp2 <= vmax2):
-            return step + 1, 2
-        md = np.sqrt(md2)
-        if 2.0 * md >= skin or md + bd >= skin:
-            return step + 1, 1
-    return nsteps, 0
+    SYNC = np.zeros(_sync.NSYNC, np.int64)
+    MS = np.zeros((2, T, 16))  # 2 used: each thread's slot on its own cache line
+    BD = np.zeros(2)
+    OUT = np.zeros((T, 2), np.int64)
+    for t in prange(T):
+        if _sync.rendezvous(SYNC, T):
+            done, status = _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, ws,
+                                         WI, WH, BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks, fuse,
+                                         GR, SYNC, MS, BD)
+            OUT[t, 0] = done
+            OUT[t, 1] = status
+        else:
+            OUT[t, 0] = 0
+            OUT[t, 1] = 3
+    return OUT[0, 0], OUT[0, 1]
 
 
 @njit(cache=True)
@@ -816,8 +874,22 @@ def _seg_dist2(px, py, ax, ay, bx, by):
 
 
 @njit(cache=True)
+def _cell_index(cx, cy, ncx, ncy):
+    """Cell number in the order of the lists: along the shorter side first.
+
+    Threads take contiguous ranges of this order, so the boundary between two threads'
+    discs runs across the specimen's shorter side and the halo of discs both reach
+    (integrated after the barrier, see :func:`_thread_steps`) is as small as it can be:
+    on the 20 cm x 10 cm default specimen about 30 discs instead of 60.
+    """
+    if ncx > ncy:
+        return cx * ncy + cy
+    return cy * ncx + cx
+
+
+@njit(cache=True)
 def cell_order(PS, cell):
-    """Counting sort of the discs by cell (row-major); returns (order, cstart, ncx, ncy, x0, y0)."""
+    """Counting sort of the discs by cell (:func:`_cell_index`); returns (order, cstart, ncx, ncy, x0, y0)."""
     N = PS.shape[0]
     x0 = np.inf
     y0 = np.inf
@@ -836,7 +908,7 @@ def cell_order(PS, cell):
     for i in range(N):
         cx = min(int((PS[i, 0] - x0) / cell), ncx - 1)
         cy = min(int((PS[i, 1] - y0) / cell), ncy - 1)
-        c = cy * ncx + cx
+        c = _cell_index(cx, cy, ncx, ncy)
         cid[i] = c
         count[c + 1] += 1
     for c in range(ncell):
@@ -874,7 +946,7 @@ def build_pairs(PS, order, cstart, ncx, ncy, x0, y0, cell, skin, old_nstart, old
             cy = min(int((ya - y0) / cell), ncy - 1)
             for yy in range(max(cy - 1, 0), min(cy + 2, ncy)):
                 for xx in range(max(cx - 1, 0), min(cx + 2, ncx)):
-                    c = yy * ncx + xx
+                    c = _cell_index(xx, yy, ncx, ncy)
                     for b in range(cstart[c], cstart[c + 1]):
                         if b <= a:
                             continue

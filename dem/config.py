@@ -36,6 +36,10 @@ MIN_DISCS_PER_THREAD = 200
 #: of two threads: on the 563-rod default specimen the wall loop took ~37 ns per candidate
 #: and the pair loop ~11 ns per candidate pair (each timed alone, one thread).
 WALL_CANDIDATE_COST = 3.0
+#: Padding rows (of 9 float64) after each thread's body-force buffer: the two threads'
+#: buffers adjacent in memory shared a cache line, which cost ~2.4 us per step on the
+#: 600-disc packing (16.6 instead of 19.0 us) as the line bounced between the cores.
+BODY_FORCE_PAD = 2
 #: Busy-wait iterations of an idle OpenMP (libgomp) thread before it sleeps, set as
 #: GOMP_SPINCOUNT unless the environment sets it. A two-thread step meets at one barrier;
 #: on a shared 2-core machine libgomp's default (300000, milliseconds of spinning) let
@@ -44,3 +48,8 @@ WALL_CANDIDATE_COST = 3.0
 #: with the cores free, 30000 and the default both gave 41-43 M. Passive waiting (0)
 #: halved the free-core rate.
 OMP_SPIN_COUNT = 30000
+#: Spins (x86 ``pause``, ~40 ns each here) a thread waits for the others at the start of a
+#: multi-threaded run (~5 s) before the run falls back to one thread. The threads of a
+#: parallel region start within microseconds; this only guards against a thread pool
+#: that runs the threads' iterations one after the other, which would deadlock a barrier.
+RENDEZVOUS_SPINS = 1 << 27

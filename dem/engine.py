@@ -286,9 +286,12 @@ class Simulation:
         self.VW = np.zeros((nv, 2))
         K.update_world_vertices(self.BP, self.BI, self.VL, self.VW)
         self.VR = self.VW.copy()
-        self.BF = np.zeros((self.threads, nb, 9))
+        # padded per thread: threads writing their own body forces must not share cache lines
+        self.BF = np.zeros((self.threads, nb + (config.BODY_FORCE_PAD if self.threads > 1 else 0), 9))
         self.BFS = np.zeros((nb, 4))
-        self.ACC = np.zeros((self.threads, K.NACC))
+        # per-thread rows of accumulators 128 bytes apart (NACC used of 2 NACC): two
+        # threads must never write into one cache line (see config.BODY_FORCE_PAD)
+        self.ACC = np.zeros((self.threads, 2 * K.NACC))
         self.LAW = law_table = self.law.table()
         self.FLG = self.law.flags()
         self._law_table = law_table
@@ -300,7 +303,7 @@ class Simulation:
         self.WI = np.zeros((0, K.NWI), np.int64)
         self.WH = np.zeros((0, K.NWH))
         self.G = np.zeros((self.threads, n if self.threads > 1 else 1, K.NFA))
-        self.GR = np.zeros((self.threads, 2), np.int64)
+        self.GR = np.zeros((self.threads, 16), np.int64)  # 2 used, padded like ACC
         self.chunks = np.array([0, n], np.int64)
         self.fuse = np.zeros(1, np.int64)
 
@@ -443,7 +446,14 @@ class Simulation:
                 self.nj, self.H, self.ws, self.WI, self.WH, self.BP, self.BV, self.BI, self.BM, self.VL, self.VW,
                 self.VR, self.BF, self.BFS, self.G, self.LAW, self.FLG, self.ACC)
         if self.threads > 1:
-            return K.run_parallel(*args, self.chunks, self.fuse, self.GR)
+            nd, status = K.run_parallel(*args, self.chunks, self.fuse, self.GR)
+            if status != 3:
+                return nd, status
+            # the threads did not all start (nothing was changed): these steps on one thread
+            log.warning("the %d numba threads did not start together; running these steps on one thread",
+                        self.threads)
+            self.ACC[0, 5] = self.ACC[:, 5].max()
+            self.ACC[1:, 3:7] = 0.0
         return K.run_serial(*args)
 
     def _collect(self):
@@ -582,7 +592,7 @@ class Simulation:
             if reset:
                 self.BFS[:] = 0.0
             return out
-        return self.BF[:, :, 0:3].sum(axis=0)
+        return self.BF[:, :self.BP.shape[0], 0:3].sum(axis=0)
 
     def contact_forces(self) -> ContactForces:
         """All touching contacts with their forces, normals, points and branch vectors."""
