@@ -194,12 +194,18 @@ def _walls(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, AC
     """Disc-wall contact forces of discs lo:hi, added to FA and the body buffers BF[tid].
 
     A loop of its own: inside the pair loop, the extra stores and branches cost the pair
-    kernel half of its speed.
+    kernel half of its speed. Compiled for the default law (constant options, as in
+    :func:`_rows`) and for any other.
     """
-    fric_el = FLG[0]
-    dash_off = FLG[1]
-    limit = FLG[2]
-    arm_c = FLG[3]
+    if FLG[0] == 0 and FLG[1] == 0 and FLG[2] != 0 and FLG[3] == 0:
+        _walls_impl(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, ACC, 0, 0, 1, 0)
+    else:
+        _walls_impl(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, ACC, FLG[0], FLG[1], FLG[2], FLG[3])
+
+
+@njit(inline="always", error_model="numpy")
+def _walls_impl(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, ACC, fric_el, dash_off, limit, arm_c):
+    """The body of :func:`_walls`."""
     dfr = 0.0
     nwall = 0
     for i in range(lo, hi):
@@ -788,15 +794,15 @@ def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, 
 
 @njit(cache=True, parallel=True, error_model="numpy")
 def run_parallel(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, ws, WI, WH,
-                 BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks, fuse, GR):
+                 BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks, fuse, GR, max_spins):
     """Like :func:`run_serial` on T = len(chunks) - 1 threads, in one parallel region.
 
     Thread t owns rows chunks[t]:chunks[t+1] and integrates each of its discs right
     after its row, except the halo discs chunks[t]:fuse[t] that rows of earlier chunks
     reach; forces on discs beyond its rows go to its ghost buffer G[t] (range GR[t]).
     The threads stay in the region for all the steps and meet at two barriers per step
-    (:func:`_thread_steps`). Status 3: the threads did not all start (nothing was
-    changed; run the steps on one thread instead).
+    (:func:`_thread_steps`). Status 3: the threads did not all start within
+    ``max_spins`` spins (nothing was changed; run the steps on one thread instead).
     """
     T = chunks.shape[0] - 1
     SYNC = np.zeros(_sync.NSYNC, np.int64)
@@ -804,7 +810,7 @@ def run_parallel(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, 
     BD = np.zeros(2)
     OUT = np.zeros((T, 2), np.int64)
     for t in prange(T):
-        if _sync.rendezvous(SYNC, T):
+        if _sync.rendezvous(SYNC, T, max_spins):
             done, status = _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, ws,
                                          WI, WH, BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks, fuse,
                                          GR, SYNC, MS, BD)

@@ -20,7 +20,6 @@ from numba import njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from dem import config
 
 ARRIVED = 0
 GENERATION = 8
@@ -101,12 +100,12 @@ def barrier(SYNC, T):
 
 
 @njit(cache=True)
-def rendezvous(SYNC, T):
+def rendezvous(SYNC, T, max_spins):
     """True once all T threads are present; False (for all) if they did not all come in time.
 
-    A thread that waited :data:`dem.config.RENDEZVOUS_SPINS` spins abandons the
-    meeting by swapping the count for a negative number, so that a late thread sees
-    the abandon instead of entering a barrier alone.
+    A thread that waited ``max_spins`` spins (:data:`dem.config.RENDEZVOUS_SPINS`)
+    abandons the meeting by swapping the count for a negative number, so that a late
+    thread sees the abandon instead of entering a barrier alone.
     """
     n = atomic_add(SYNC, PRESENT, 1) + 1
     if n <= 0:
@@ -119,7 +118,7 @@ def rendezvous(SYNC, T):
         if c >= T:
             return True
         spins += 1
-        if spins > config.RENDEZVOUS_SPINS:
+        if spins > max_spins:
             if atomic_cas(SYNC, PRESENT, c, -(1 << 40)) == c:
                 return False
         cpu_relax()

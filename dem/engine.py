@@ -228,6 +228,8 @@ class Simulation:
             raise DEMError(f"skin must be > 0 m, got {self.skin}")
         self.energy_warn = float(energy_warn)
         self._warned_error = 0.0
+        #: spins a thread waits for the others at the start of a run (config.RENDEZVOUS_SPINS)
+        self.rendezvous_spins = int(config.RENDEZVOUS_SPINS)
         self._vmax2 = (config.BLOWUP_STEP_FRACTION * rmin / self.dt) ** 2
         req = max(1, int(threads))
         self.threads = max(1, min(req, numba.config.NUMBA_NUM_THREADS,
@@ -446,7 +448,7 @@ class Simulation:
                 self.nj, self.H, self.ws, self.WI, self.WH, self.BP, self.BV, self.BI, self.BM, self.VL, self.VW,
                 self.VR, self.BF, self.BFS, self.G, self.LAW, self.FLG, self.ACC)
         if self.threads > 1:
-            nd, status = K.run_parallel(*args, self.chunks, self.fuse, self.GR)
+            nd, status = K.run_parallel(*args, self.chunks, self.fuse, self.GR, self.rendezvous_spins)
             if status != 3:
                 return nd, status
             # the threads did not all start (nothing was changed): these steps on one thread

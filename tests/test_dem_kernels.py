@@ -200,3 +200,29 @@ def test_two_thread_runs_are_deterministic():
     for a, b in zip(*out):
         assert np.array_equal(a, b)
     assert out[0][4] > 0.0  # the dashpots worked: the run was not trivially at rest
+
+
+@pytest.mark.skipif(__import__("numba").config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
+def test_threads_that_cannot_meet_fall_back_to_one_thread(monkeypatch, caplog):
+    # a pool that runs the two threads' iterations one after the other would deadlock the
+    # per-step barrier: the rendezvous gives up, nothing is changed, the steps run serially
+    import numba
+
+    from dem import engine as E
+    from dem.bench import dense_packing
+
+    st = dense_packing(600, rng=5)
+    serial = Simulation(st, LAW, gravity=(0.0, -9.81), threads=1).run(n_steps=150)
+    sim = Simulation(st, LAW, gravity=(0.0, -9.81), threads=2)
+    sim.rendezvous_spins = 1000
+    set_threads = numba.set_num_threads
+    monkeypatch.setattr(E.numba, "set_num_threads", lambda n: set_threads(1))
+    try:
+        with caplog.at_level("WARNING", logger="dem.engine"):
+            sim.run(n_steps=150)
+    finally:
+        set_threads(numba.config.NUMBA_NUM_THREADS)
+    assert "did not start together" in caplog.text
+    # the same steps as the one-thread run (the cell order and lists are the same)
+    np.testing.assert_array_equal(sim.positions(), serial.positions())
+    assert sim.energy()["viscous"] == pytest.approx(serial.energy()["viscous"], rel=1e-12)
