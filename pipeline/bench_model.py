@@ -14,14 +14,14 @@ import time
 from pathlib import Path
 
 
-from pipeline.case import load_config
+from pipeline.case import load_config, resolve_threads
 from pipeline.cli_common import progress_bar
 from pipeline.model_stages import run_settle, run_shear
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=int, default=0, help="numba threads (default 0: all the cores)")
     p.add_argument("--x-max-cm", type=float, default=1.0)
     p.add_argument("--rate", type=float, default=None, help="shear rate, m/s (default: the case default)")
     p.add_argument("--seed", type=int, default=1)
@@ -33,7 +33,7 @@ def main(argv=None) -> int:
     sets = [f"run.threads={args.threads}", f"test.x_max_m={args.x_max_cm / 100}"]
     if args.rate:
         sets.append(f"test.rate_m_per_s={args.rate}")
-    cfg = load_config(None, sets)
+    cfg = resolve_threads(load_config(None, sets))
     out = Path(args.out or tempfile.mkdtemp(prefix="rodshear_bench_"))
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -55,7 +55,7 @@ def main(argv=None) -> int:
     t_shear = time.perf_counter() - t2
     steps = s["n_records"]
     result = {
-        "n_rods": rep["n_rods"], "threads": args.threads, "x_max_m": cfg["test"]["x_max_m"],
+        "n_rods": rep["n_rods"], "threads": cfg["run"]["threads"], "x_max_m": cfg["test"]["x_max_m"],
         "rate_m_per_s": cfg["test"]["rate_m_per_s"], "dt_s": s["dt_s"],
         "packing_s": round(t_pack, 2), "settle_s": round(t_settle, 2), "shear_s": round(t_shear, 2),
         "settle_plus_shear_s": round(t_settle + t_shear, 2),

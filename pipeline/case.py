@@ -16,6 +16,7 @@ from __future__ import annotations
 import copy
 import difflib
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -95,7 +96,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
     },
     "run": {
         "seed": Field(0, "int", "seed of every random choice", lo=0, hi=2**63 - 1),
-        "threads": Field(1, "int", "numba threads of each model run", lo=1, hi=1024),
+        "threads": Field(0, "int", "numba threads of each model run; 0 = the cores, shared among the runs that go "
+                                   "in parallel", lo=0, hi=1024),
         "processes": Field(0, "int", "processes for the friction angles' model runs; 0 = one per angle, up to the cores",
                            lo=0, hi=1024),
     },
@@ -338,6 +340,28 @@ def case_path(case_dir, name: str, what: str = "file") -> Path:
         raise ConfigError(f"{what} {name!r} lies outside the case folder {case}; put it inside the folder and "
                           "name it relative to it")
     return case / name
+
+
+def usable_cores() -> int:
+    """Cores this process may run on (its CPU affinity where the OS tells it)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def resolve_threads(cfg: Mapping, parallel_runs: int = 1) -> dict:
+    """A copy of ``cfg`` with ``run.threads`` = 0 ("auto") replaced by a thread count.
+
+    Auto gives each of ``parallel_runs`` simultaneous model runs an equal share of the
+    cores (at least one). The engine may still use fewer (about 200 discs per thread
+    at least). The resolved count is what run records and stage keys carry: the same
+    input and thread count give the same numbers.
+    """
+    out = copy.deepcopy(dict(cfg))
+    if int(out["run"]["threads"]) == 0:
+        out["run"] = dict(out["run"], threads=max(1, usable_cores() // max(1, int(parallel_runs))))
+    return out
 
 
 def friction_angles(cfg: Mapping) -> list[float]:

@@ -22,6 +22,7 @@ from dem.errors import DEMError
 from dem.model import ContactLaw
 from dem.settle import SettleError, settle
 from dem.shear import ShearTest, git_revision, versions
+from pipeline.case import resolve_threads
 from pipeline.errors import ConfigError
 from pipeline.stages import write_json
 
@@ -123,6 +124,7 @@ def run_settle(particles_csv, out_dir, cfg: dict, progress=None) -> dict:
     """
     out = _output_folder(out_dir)
     t0 = time.perf_counter()
+    cfg = resolve_threads(cfg)
     table = read_particle_table(particles_csv)
     r = model_radii(table, cfg)
     xy = np.column_stack([table["x_m"], table["y_m"]])
@@ -182,6 +184,7 @@ def run_shear(settled_dir, out_dir, cfg: dict, phi_mu_deg: float | None = None, 
               progress=None) -> dict:
     """Run the direct shear test on a settled state; returns the test summary."""
     _output_folder(out_dir)
+    cfg = resolve_threads(cfg)
     loaded, app, _ = load_settled(settled_dir)
     law = contact_law(cfg, phi_mu_deg)
     t = cfg["test"]

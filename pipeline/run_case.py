@@ -35,7 +35,7 @@ import numpy as np
 
 from imaging.errors import ImagingError
 from pipeline import compare as cmp
-from pipeline.case import case_path, friction_angles, load_config
+from pipeline.case import case_path, friction_angles, load_config, resolve_threads, usable_cores
 from pipeline.errors import ConfigError
 from pipeline.stages import StageResult, run_stage
 
@@ -153,9 +153,11 @@ def run_case(case_dir, out_dir, overrides=None, force: bool = False, vector: boo
 
     # ---- model stages, per friction angle (in parallel processes, one per angle and core)
     phis = friction_angles(cfg)
+    workers = min(len(phis), usable_cores()) if cfg["run"]["processes"] == 0 else cfg["run"]["processes"]
+    # run.threads = 0: the cores shared among the runs that go in parallel
+    cfg = resolve_threads(cfg, min(workers, len(phis)))
     shear_cfg = _shear_config(cfg)
     jobs = [(phi, particles, out, cfg, shear_cfg, force) for phi in phis]
-    workers = min(len(jobs), os.cpu_count() or 1) if cfg["run"]["processes"] == 0 else cfg["run"]["processes"]
     if workers > 1 and len(jobs) > 1:
         stages += _model_chains_parallel(jobs, workers, bars)
     else:
