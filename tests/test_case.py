@@ -77,3 +77,17 @@ def test_parse_override_types():
     assert parse_override("test.x_max_m=1e-2") == ("test", "x_max_m", 0.01)
     assert parse_override("imaging.free_sizes=true") == ("imaging", "free_sizes", True)
     assert parse_override("material.preset=yamamoto_matsuoka")[2] == "yamamoto_matsuoka"
+
+
+def test_threads_zero_shares_the_cores_among_parallel_runs(monkeypatch):
+    import pipeline.case as case
+
+    monkeypatch.setattr(case, "usable_cores", lambda: 4)
+    cfg = load_config(None, [])
+    assert cfg["run"]["threads"] == 0  # the default: decide at run time
+    assert case.resolve_threads(cfg)["run"]["threads"] == 4
+    assert case.resolve_threads(cfg, parallel_runs=2)["run"]["threads"] == 2
+    assert case.resolve_threads(cfg, parallel_runs=8)["run"]["threads"] == 1
+    assert cfg["run"]["threads"] == 0  # the caller's dict is left alone
+    fixed = load_config(None, ["run.threads=3"])
+    assert case.resolve_threads(fixed, parallel_runs=2)["run"]["threads"] == 3
