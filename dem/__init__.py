@@ -8,6 +8,7 @@ Main entry points::
 * :mod:`dem.engine` -- :class:`Simulation`, the step loop and read-outs.
 * :mod:`dem.energy` -- energy balance and recorder.
 * :mod:`dem._kernels` -- every compiled kernel.
+* :mod:`dem._sync` -- atomics and the barrier of the threads of a run.
 """
 
 from dem.model import (  # noqa: F401
