@@ -24,7 +24,7 @@ from dem.settle import SettleError, settle
 from dem.shear import ShearTest, git_revision, versions
 from pipeline.case import resolve_threads
 from pipeline.errors import ConfigError
-from pipeline.stages import write_json
+from pipeline.stages import output_folder, write_json
 
 log = logging.getLogger(__name__)
 
@@ -109,20 +109,13 @@ def _provenance(stage: str, cfg: dict, completed: bool, **extra) -> dict:
             "versions": versions(), "git_revision": git_revision(), **extra}
 
 
-def _output_folder(out_dir) -> Path:
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"output path {out} is a file; give a folder for -o")
-    return out
-
-
 def run_settle(particles_csv, out_dir, cfg: dict, progress=None) -> dict:
     """Settle the rods of a particle table; write ``state.npz``, ``settle_report.json``, ``run.json``.
 
     Returns the settling report. On failure to reach equilibrium the last state is saved
     as ``unsettled_state.npz`` and the error is re-raised.
     """
-    out = _output_folder(out_dir)
+    out = output_folder(out_dir)
     t0 = time.perf_counter()
     cfg = resolve_threads(cfg)
     table = read_particle_table(particles_csv)
@@ -183,7 +176,7 @@ def load_settled(settled_dir):
 def run_shear(settled_dir, out_dir, cfg: dict, phi_mu_deg: float | None = None, resume: bool = False,
               progress=None) -> dict:
     """Run the direct shear test on a settled state; returns the test summary."""
-    _output_folder(out_dir)
+    output_folder(out_dir)
     cfg = resolve_threads(cfg)
     loaded, app, _ = load_settled(settled_dir)
     law = contact_law(cfg, phi_mu_deg)

@@ -37,7 +37,7 @@ from imaging.errors import ImagingError
 from pipeline import compare as cmp
 from pipeline.case import case_path, friction_angles, load_config, resolve_threads, usable_cores
 from pipeline.errors import ConfigError
-from pipeline.stages import StageResult, run_stage
+from pipeline.stages import StageResult, output_folder, run_stage
 
 log = logging.getLogger(__name__)
 
@@ -130,9 +130,7 @@ def run_case(case_dir, out_dir, overrides=None, force: bool = False, vector: boo
 
     t0 = time.perf_counter()
     cfg, case = load_case(case_dir, overrides)
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"output path {out} is a file; give a folder for -o")
+    out = output_folder(out_dir)
     bars = progress_factory or _no_progress
     stages: list[StageResult] = []
     warnings: list[str] = []

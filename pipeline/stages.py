@@ -50,6 +50,16 @@ def stage_key(inputs: Iterable[Path], settings: dict) -> str:
     return h.hexdigest()
 
 
+def output_folder(out_dir) -> Path:
+    """``out_dir`` as a Path, refused (ConfigError) when it is an existing file; not created."""
+    from pipeline.errors import ConfigError
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"output path {out} is a file; give a folder for -o")
+    return out
+
+
 def atomic_write(path, write) -> Path:
     """The pipeline's atomic writer: ``write(tmp_path)`` on a temporary file next to ``path``
     (``.<name>.<random>.tmp``), flushed to disk, then renamed over ``path``; on any failure

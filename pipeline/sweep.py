@@ -57,6 +57,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from pipeline.case import SCHEMA, parse_override
 from pipeline.errors import ConfigError
+from pipeline.stages import output_folder
 
 log = logging.getLogger(__name__)
 
@@ -239,9 +240,7 @@ def plan_points(case_dirs: Iterable, names: Sequence[str], combos: Sequence[Sequ
     case_dirs = [Path(c) for c in case_dirs]
     if not case_dirs:
         raise ConfigError(f"no case folder given: give CASE_DIR and {option} section.key=...")
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"output path {out} is a file; give a folder for -o")
+    out = output_folder(out_dir)
     names = list(names)
     keys = [canonical_key(n, option) for n in names]
     if len(set(keys)) != len(keys):
