@@ -85,6 +85,8 @@ __all__ = [
     "read_state_file",
     "remove_temporaries",
     "save_checkpoint",
+    "state_digest",
+    "write_text",
     "save_state",
     "write_pvd",
     "write_vtk_snapshot",
@@ -125,6 +127,11 @@ def atomic_write(path: Path, write, suffix: str = "") -> None:
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write a UTF-8 text file atomically (:func:`atomic_write`)."""
+    atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
 
 
 def remove_temporaries(folder, recursive: bool = True) -> int:
@@ -754,6 +761,21 @@ def load_checkpoint(path, accept=None, what: str = "the run") -> LoadedState | N
             continue
         return loaded
     return None
+
+
+def state_digest(state: State) -> str:
+    """SHA-256 of a state's discs, contacts and bodies: tells whether a checkpoint was taken
+    from this very specimen (a checkpoint of another one must not be resumed)."""
+    h = hashlib.sha256()
+    for obj in (state.discs, state.contacts):
+        for f in dataclasses.fields(obj):
+            h.update(f.name.encode())
+            h.update(np.ascontiguousarray(getattr(obj, f.name)).tobytes())
+    for b in state.bodies:
+        h.update(b.name.encode())
+        for a in (b.vertices, b.position, b.velocity, [b.angle, b.omega]):
+            h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    return h.hexdigest()
 
 
 def remove_checkpoints(path) -> None:

@@ -46,6 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from dem.errors import DEMError
+from dem.io import write_text
 from dem.model import ContactLaw, ContactParams, State
 
 log = logging.getLogger(__name__)
@@ -214,12 +215,6 @@ def _check_law(law: ContactLaw) -> None:
         raise DEMError("LAMMPS fix wall/gran applies wall friction at the full radius; use wall_torque_arm='radius'")
 
 
-def _write_text(path: Path, text: str) -> None:
-    from dem.io import atomic_write
-
-    atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
-
-
 def write_deck(folder, state: State, law: ContactLaw, *, dt: float, n_steps: int,
                walls: tuple[Wall, ...] | list[Wall] = (), gravity=(0.0, -9.81), dump_every: int | None = None,
                thermo_every: int | None = None, velocity_shift: bool = True) -> Path:
@@ -292,7 +287,7 @@ def write_deck(folder, state: State, law: ContactLaw, *, dt: float, n_steps: int
     for k in range(d.n):
         w = 0.0 if d.fixed[k] else d.omega[k]
         lines.append(f"{k + 1} {_f(v0[k, 0])} {_f(v0[k, 1])} 0.0 0.0 0.0 {_f(w)}")
-    _write_text(folder / "data.discs", "\n".join(lines) + "\n")
+    write_text(folder / "data.discs", "\n".join(lines) + "\n")
 
     deck = [
         "# rodshear dem.lammps cross-check deck",
@@ -329,7 +324,7 @@ def write_deck(folder, state: State, law: ContactLaw, *, dt: float, n_steps: int
     ]
     text = "\n".join(deck) + "\n"
     path = folder / "in.dem"
-    _write_text(path, text)
+    write_text(path, text)
     return path
 
 

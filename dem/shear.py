@@ -28,7 +28,6 @@ Record (``timeseries.csv``, SI units, forces per metre of rod):
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import math
@@ -58,7 +57,7 @@ DILATANCY_WINDOW_M = 2.0e-4
 CHECKPOINT_EVERY_RECORDS = 20
 #: The latest checkpoint and the one before it (kept in case the latest is damaged).
 CHECKPOINT_FILE = "checkpoint.npz"
-CHECKPOINT_PREV_FILE = "checkpoint.prev.npz"  # = dem.io.previous_checkpoint(CHECKPOINT_FILE)
+CHECKPOINT_PREV_FILE = dem_io.previous_checkpoint(Path(CHECKPOINT_FILE)).name
 #: Shear-zone thickness used for the inertial number, in mean rod diameters: shear bands in
 #: 2D granular assemblies are some 5-10 diameters thick, and the thinner band gives the
 #: larger strain rate, so 5 gives the conservative (larger) inertial number.
@@ -184,10 +183,6 @@ def _savez_to(tmp: Path, arrays: dict) -> None:
 
 def _atomic_savez(path: Path, arrays: dict) -> None:
     dem_io.atomic_write(path, lambda tmp: _savez_to(tmp, arrays))
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    dem_io.atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
 def git_revision() -> str | None:
@@ -370,22 +365,9 @@ class ShearTest:
                 "checkpoint_every": self.checkpoint_every, "state_sha256": self._state_digest()}
 
     def _state_digest(self) -> str:
-        """SHA-256 of the initial state's discs, bodies and contacts (a checkpoint of another
-        specimen must not be resumed)."""
+        """:func:`dem.io.state_digest` of the initial state (computed once)."""
         if getattr(self, "_digest", None) is None:
-            from dataclasses import fields
-
-            st = self.state0
-            h = hashlib.sha256()
-            for obj in (st.discs, st.contacts):
-                for f in fields(obj):
-                    h.update(f.name.encode())
-                    h.update(np.ascontiguousarray(getattr(obj, f.name)).tobytes())
-            for b in st.bodies:
-                h.update(b.name.encode())
-                for a in (b.vertices, b.position, b.velocity, [b.angle, b.omega]):
-                    h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
-            self._digest = h.hexdigest()
+            self._digest = dem_io.state_digest(self.state0)
         return self._digest
 
     def _stats(self, cf) -> dict:
@@ -493,7 +475,7 @@ class ShearTest:
         summary["snapshots"] = {k: str(v.name) for k, v in snaps.items()}
         final = self.sim.state
         dem_io.save_state(self.out / "final_state.npz", final, law=self.law)
-        _atomic_text(self.out / "summary.json", json.dumps(summary, indent=2, sort_keys=True))
+        dem_io.write_text(self.out / "summary.json", json.dumps(summary, indent=2, sort_keys=True))
         self._write_run_json(completed=True, wall=wall, summary=summary)
         # checkpoints first: a run killed here restarts from the start, not from a
         # checkpoint whose frames are gone
@@ -536,7 +518,7 @@ class ShearTest:
         }
         if summary is not None:
             info["summary"] = summary
-        _atomic_text(self.out / "run.json", json.dumps(info, indent=2, sort_keys=True, default=str))
+        dem_io.write_text(self.out / "run.json", json.dumps(info, indent=2, sort_keys=True, default=str))
 
 
 def write_timeseries(path: Path, rec: dict) -> None:
