@@ -219,13 +219,7 @@ def packing_report(state: State, sim: Simulation, app: Apparatus) -> dict:
 
 def _settle_key(state: State, law: ContactLaw, dt: float, threads: int, *numbers) -> str:
     """Digest of what a settling run starts from (a checkpoint of other inputs is not resumed)."""
-    h = hashlib.sha256()
-    d = state.discs
-    for a in (d.xy, d.r, d.theta, d.mass, state.contacts.i, state.contacts.j, state.contacts.delta0):
-        h.update(np.ascontiguousarray(a).tobytes())
-    for b in state.bodies:
-        h.update(b.name.encode())
-        h.update(np.ascontiguousarray(b.vertices, dtype=np.float64).tobytes())
+    h = hashlib.sha256(dem_io.state_digest(state).encode())
     h.update(np.ascontiguousarray(law.table()).tobytes())
     h.update(json.dumps([dt, threads, *numbers]).encode())
     return h.hexdigest()
