@@ -371,11 +371,12 @@ def _drop_foreign_checkpoints(folder: Path, inputs: list, settings: dict, force:
     """Delete the shear checkpoints of a folder unless they belong to this very stage: the
     interrupted stage had the key the stage has now. A changed input or setting, or
     ``force``, starts the test afresh instead of resuming another run's checkpoint."""
-    from dem.shear import CHECKPOINT_FILE, CHECKPOINT_PREV_FILE
+    from dem import io as dem_io
+    from dem.shear import CHECKPOINT_FILE
     from pipeline.stages import STAGE_FILE, stage_key
 
-    files = [folder / CHECKPOINT_FILE, folder / CHECKPOINT_PREV_FILE]
-    if not any(f.exists() for f in files):
+    ck = folder / CHECKPOINT_FILE
+    if not (ck.exists() or dem_io.previous_checkpoint(ck).exists()):
         return
     same = False
     if not force and (folder / STAGE_FILE).is_file():
@@ -386,8 +387,7 @@ def _drop_foreign_checkpoints(folder: Path, inputs: list, settings: dict, force:
         same = old.get("key") == stage_key(inputs, settings)
     if not same:
         log.info("%s: checkpoints of another run removed; the shear test starts afresh", folder)
-        for f in files:
-            f.unlink(missing_ok=True)
+        dem_io.remove_checkpoints(ck)
 
 
 def _no_progress(name, total, unit):
