@@ -34,15 +34,10 @@ def case(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def cluster(dask_cluster):
-    return dask_cluster
-
-
-@pytest.fixture(scope="module")
-def calibrated(case, cluster, tmp_path_factory):
+def calibrated(case, dask_cluster, tmp_path_factory):
     out = tmp_path_factory.mktemp("calout")
     code = main(["calibrate", str(case), "--fit", "material.phi_mu_deg=6:20", "-o", str(out), "--rounds", "2",
-                 "--scheduler", cluster.scheduler_address, "--quiet", *SET])
+                 "--scheduler", dask_cluster.scheduler_address, "--quiet", *SET])
     assert code == 0
     return out, json.loads((out / "calibration.json").read_text())
 
@@ -66,11 +61,11 @@ def test_recovers_the_laboratory_friction_angle(calibrated):
     assert (out / "calibration.png").stat().st_size > 10_000 and (out / "calibration.pdf").is_file()
 
 
-def test_rerun_reuses_every_evaluation(case, cluster, calibrated, tmp_path):
+def test_rerun_reuses_every_evaluation(case, dask_cluster, calibrated, tmp_path):
     out, res = calibrated
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("stage.json")}
     code = main(["calibrate", str(case), "--fit", "material.phi_mu_deg=6:20", "-o", str(out), "--rounds", "2",
-                 "--scheduler", cluster.scheduler_address, "--quiet", *SET])
+                 "--scheduler", dask_cluster.scheduler_address, "--quiet", *SET])
     assert code == 0
     again = json.loads((out / "calibration.json").read_text())
     assert again["best"] == res["best"] and again["misfit"] == res["misfit"]

@@ -43,15 +43,10 @@ def case(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def cluster(dask_cluster):
-    return dask_cluster
-
-
-@pytest.fixture(scope="module")
-def swept(case, cluster, tmp_path_factory):
+def swept(case, dask_cluster, tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep")
     seen = []
-    res = run_sweep([case], VARY, out, scheduler=cluster.scheduler_address, overrides=SET,
+    res = run_sweep([case], VARY, out, scheduler=dask_cluster.scheduler_address, overrides=SET,
                     progress=lambda done, total, spec, result: seen.append((done, total, spec.id, result["ok"])))
     return out, res, seen
 
@@ -122,11 +117,11 @@ def _stage_records(out: Path) -> dict:
     return {p: p.stat().st_mtime_ns for p in out.rglob("stage.json")}
 
 
-def test_rerun_reuses_every_finished_stage(case, swept, cluster):
+def test_rerun_reuses_every_finished_stage(case, swept, dask_cluster):
     out, res, _ = swept
     before = (out / "sweep.csv").read_bytes()
     stamps = {p: t for p, t in _stage_records(out).items() if json.loads(p.read_text()).get("completed")}
-    again = run_sweep([case], VARY, out, scheduler=cluster.scheduler_address, overrides=SET)
+    again = run_sweep([case], VARY, out, scheduler=dask_cluster.scheduler_address, overrides=SET)
     for run in again["runs"]:
         if run["ok"]:
             assert [s["status"] for s in run["stages"]] == ["skipped"] * 3   # settle, shear, compare
