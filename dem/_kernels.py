@@ -189,6 +189,14 @@ def wall_geometry(kind, px, py, r, x0, y0, x1, y1, x2, y2, hp, hn):
 # --------------------------------------------------------------------------------------
 # Rows: wall contacts of disc i, its pairs (i, j > i), optionally its integration
 # --------------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _default_friction(FLG):
+    """The law's contact options are LAMMPS's (friction capped by the total normal force,
+    dashpot on while sliding, limit damping): the loops have a copy compiled with these
+    options as constants."""
+    return FLG[0] == 0 and FLG[1] == 0 and FLG[2] != 0
+
+
 @njit(cache=True, error_model="numpy")
 def _walls(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC):
     """Disc-wall contact forces of discs lo:hi, added to FA and the body buffers BF[tid].
@@ -197,7 +205,7 @@ def _walls(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, AC
     kernel half of its speed. Compiled for the default law (constant options, as in
     :func:`_rows`) and for any other.
     """
-    if FLG[0] == 0 and FLG[1] == 0 and FLG[2] != 0 and FLG[3] == 0:
+    if _default_friction(FLG) and FLG[3] == 0:
         _walls_impl(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, ACC, 0, 0, 1, 0)
     else:
         _walls_impl(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, ACC, FLG[0], FLG[1], FLG[2], FLG[3])
@@ -366,7 +374,7 @@ def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj,
     last chunk has none), and any other law. Constant options remove their branches
     and the code they keep alive from the hot loop: ~15% of its time.
     """
-    if FLG[0] == 0 and FLG[1] == 0 and FLG[2] != 0:
+    if _default_friction(FLG):
         if hi == PS2.shape[0]:
             return _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, LAW, ACC,
                               0, 0, 1, False)
