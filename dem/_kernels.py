@@ -6,27 +6,28 @@ and documents. Internal particle order is the cell order of the last list rebuil
 Array layouts (internal, N discs, P candidate pairs, W disc-feature candidates)
 -----------------------------------------------------------------------------
 * ``PS (N, 8)``: x, y, vx, vy, omega, r, theta, 1/m   (1/m = 0 for fixed discs)
-* ``FA (N, 8)``: force x, y, torque; their dashpot parts x, y, torque; their tangential-spring
-  parts x, y (accumulators, 64 bytes per disc like PS). The spring torque needs no column:
-  the torque of a contact is purely tangential, so spring torque = torque - dashpot torque
+* ``FA (N, 8)``: force x, y, torque (accumulators; the other five columns pad a row to one
+  64-byte cache line: rows of 4 columns made the pair loop ~5% slower)
 * ghost buffers ``G (T, N, 8)``: FA-like forces a thread leaves for discs of later chunks,
   ``GR (T, >= 2)`` the disc range each one holds (rows padded: one cache line per thread)
 * ``invI (N,)``: 1 / moment of inertia (0 for fixed discs)
 * pair list, CSR by row i, only j > i: ``nstart (N+1)``, ``nj (P)`` int32, ``H (P, 2)``
-  = tangential displacement s (m, along t = perp(n)), reference overlap delta0 (m)
+  = tangential displacement s (m, along t = perp(n)), reference overlap delta0 (m);
+  ``HE (P, 3)`` = the energy terms of the last step still pending (:data:`PENDING`): its
+  normal and tangential dashpot forces and tangential spring force (N/m)
 * wall candidates, CSR by disc: ``ws (N+1)``, ``WI (W, 12)`` int64 = kind (1 edge,
   2 corner), body, feature, four adjacent-feature slots of the same disc (-1 if none), then
   the feature's vertex indices i0, i1, i2 and has_prev, has_next (:func:`feature_vertices`,
   fixed at the list build: vertices move, their indices do not);
-  ``WH (W, 9)`` = s, delta0, force-active in the previous step (0/1), then this step's
-  scratch: touching now (0/1), delta, nx, ny, cx, cy
+  ``WH (W, 12)`` = s, delta0, force-active in the previous step (0/1), then this step's
+  scratch: touching now (0/1), delta, nx, ny, cx, cy, then the pending energy terms as in HE
 * bodies (nb): ``BP (nb, 3)`` pose x, y, angle; ``BV (nb, 3)`` vx, vy, omega;
   ``BI (nb, 8)`` int64 = motion (0 fixed, 1 prescribed, 2 free), contact type, closed,
   vertex start, vertex count, dof x, dof y, dof rot; ``BM (nb, 7)`` = 1/m, 1/I, m, applied
   fx, fy, torque, gravity flag; ``VL (V, 2)`` body-frame vertices, ``VW (V, 2)`` world
   vertices, ``VR (V, 2)`` world vertices at the last rebuild
-* body force buffers ``BF (T, nb [+ pad], 9)``: contact force x, y, torque about the body
-  origin, their dashpot parts and their tangential-spring parts, per thread
+* body force buffers ``BF (T, nb [+ pad], 3)``: contact force x, y, torque about the body
+  origin, per thread
 * law ``LAW (3, 5)`` = kn, ks, eta_n, eta_s, mu per contact type; ``FLG (4,)`` int64 =
   friction on elastic normal force, dashpot off while sliding, limit damping, wall arm
   r - delta/2
@@ -34,6 +35,22 @@ Array layouts (internal, N discs, P candidate pairs, W disc-feature candidates)
   dissipation estimate, 3 disc-disc contacts (last step), 4 disc-wall contacts (last step),
   5 max displacement^2 since rebuild, 6 max speed^2 (last step), 7 energy delivered to the
   tangential springs + sliders (step-mean velocities)
+
+Energy of the dashpots and tangential springs (PENDING)
+-------------------------------------------------------
+Symplectic Euler changes a disc's kinetic energy by exactly ``dt F . (v + v')/2``, with v
+and v' its velocity before and after the step, so the dashpot and tangential-spring
+work is booked with the same step-mean velocity. Per contact, that is half of the
+force's power at the relative velocity of the step's start and half at the relative
+velocity of the next step's start. The kernels book the first half at once and keep the
+forces in HE / WH[:, 9:12] to book the second half at the next step, with that step's
+contact normal and lever arms: exact up to the rotation of the contact in one step.
+:func:`close_pending` books what is left when a run returns. Per-disc sums of the
+dashpot and spring forces (five more accumulator columns, the scheme until Dec 2026)
+were exact but cost ~20% of a step; on the settle-and-push run of
+``tests/test_dem_energy.py`` the two schemes' viscous totals differ by 1e-5 of
+themselves and the balance errors are 6.85e-4 (sums) and 7.02e-4 (pending) of the energy
+that entered.
 """
 
 from __future__ import annotations
@@ -53,11 +70,15 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
 os.environ.setdefault("GOMP_SPINCOUNT", str(config.OMP_SPIN_COUNT))
 
 NACC = 8
-#: columns of the disc force accumulator FA (and of the ghost buffers G)
+#: columns of the disc force accumulator FA (and of the ghost buffers G); 3 used
 NFA = 8
+#: columns of the body force buffers BF
+NBF = 3
+#: columns of the pending energy terms HE
+NHE = 3
 #: columns of the disc-wall candidate array WI and of the history/scratch array WH
 NWI = 12
-NWH = 9
+NWH = 12
 #: LLVM fast-math flags of the pair kernel: fused multiply-add ("contract", ~1.25x; results
 #: change at round-off, ~1e-16 relative per operation) and signed-zero freedom ("nsz").
 #: Never "nnan"/"ninf": blow-up detection relies on NaN comparing false.
@@ -115,6 +136,49 @@ def contact_law(delta_el, vn, vt, s_old, kn, ks, eta_n, eta_s, mu, fric_elastic,
         dfric = ks * (s_new * vt * dt - 0.5 * (s_new * s_new - s_old * s_old))
         s = s_new
     return fnt, fdn, ft, fdt, s, dfric
+
+
+@njit(cache=True, inline="always", fastmath=FASTMATH)
+def _pair_lag_velocities(dx, dy, vrx, vry, r, w, rj, wj):
+    """Normal relative velocity and tangential relative velocity at the torque arms of a
+    disc pair (centre offset dx, dy = x_i - x_j), the velocities the energy terms of a
+    contact's previous forces are taken with (:data:`PENDING`)."""
+    d = np.sqrt(_dist2(dx, dy))
+    delta = r + rj - d
+    if d > 0.0:
+        inv = 1.0 / d
+        nx = dx * inv
+        ny = dy * inv
+    else:
+        nx = 0.0
+        ny = 1.0
+    vn = vrx * nx + vry * ny
+    vta = -vrx * ny + vry * nx - ((r - 0.5 * delta) * w + (rj - 0.5 * delta) * wj)
+    return vn, vta
+
+
+@njit(inline="always", fastmath=FASTMATH)
+def _book_pending(pv, pt, HE, p3, dx, dy, vrx, vry, r, w, rj, wj):
+    """Add a pair's pending energy terms (flat HE at p3) to the power sums (pv, pt) and clear them."""
+    vn, vta = _pair_lag_velocities(dx, dy, vrx, vry, r, w, rj, wj)
+    pv += HE[p3] * vn + HE[p3 + np.uint64(1)] * vta
+    pt += HE[p3 + np.uint64(2)] * vta
+    HE[p3] = 0.0
+    HE[p3 + np.uint64(1)] = 0.0
+    HE[p3 + np.uint64(2)] = 0.0
+    return pv, pt
+
+
+@njit(cache=True, inline="always")
+def _wall_lag_velocities(vx, vy, w, r, delta, nx, ny, cx, cy, bx, by, bvx, bvy, bw, arm_c):
+    """Like :func:`_pair_lag_velocities` for a disc against a body feature touched at
+    (cx, cy): returns (vn, vt of the contact point's linear motion, vta at the torque arm)."""
+    vrx = vx - (bvx - bw * (cy - by))
+    vry = vy - (bvy + bw * (cx - bx))
+    vn = vrx * nx + vry * ny
+    vtl = -vrx * ny + vry * nx
+    arm = r - 0.5 * delta if arm_c != 0 else r
+    return vn, vtl, vtl - arm * w
 
 
 # --------------------------------------------------------------------------------------
@@ -215,6 +279,8 @@ def _walls(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, AC
 def _walls_impl(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, ACC, fric_el, dash_off, limit, arm_c):
     """The body of :func:`_walls`."""
     dfr = 0.0
+    pv = 0.0
+    pt = 0.0
     nwall = 0
     for i in range(lo, hi):
         q0 = ws[i]
@@ -230,11 +296,6 @@ def _walls_impl(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, AC
         fxi = 0.0
         fyi = 0.0
         ti = 0.0
-        fdxi = 0.0
-        fdyi = 0.0
-        tdi = 0.0
-        fsxi = 0.0
-        fsyi = 0.0
         # pass 1: which features own a contact now; the geometry is kept for pass 3
         for q in range(q0, q1):
             i0 = WI[q, 7]
@@ -273,6 +334,8 @@ def _walls_impl(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, AC
             cy = WH[q, 8]
             s = WH[q, 0]
             d0 = WH[q, 1]
+            bx = BP[b, 0]
+            by = BP[b, 1]
             if not touching or delta <= d0:
                 if s != 0.0:
                     dfr += 0.5 * LAW[ct, 1] * s * s
@@ -281,56 +344,48 @@ def _walls_impl(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, AC
                 if dpos < d0:
                     WH[q, 1] = dpos
                 WH[q, 2] = 0.0
+                if WH[q, 9] != 0.0 or WH[q, 10] != 0.0 or WH[q, 11] != 0.0:
+                    vn, vtl, vta = _wall_lag_velocities(vx, vy, w, r, delta, nx, ny, cx, cy, bx, by, BV[b, 0],
+                                                        BV[b, 1], BV[b, 2], arm_c)
+                    pv += WH[q, 9] * vn + WH[q, 10] * vta
+                    pt += WH[q, 11] * vta
+                    WH[q, 9] = 0.0
+                    WH[q, 10] = 0.0
+                    WH[q, 11] = 0.0
                 continue
             WH[q, 2] = 1.0
-            bx = BP[b, 0]
-            by = BP[b, 1]
-            bw = BV[b, 2]
-            vrx = vx - (BV[b, 0] - bw * (cy - by))
-            vry = vy - (BV[b, 1] + bw * (cx - bx))
-            vn = vrx * nx + vry * ny
-            vt = -vrx * ny + vry * nx - r * w
-            fn, fdn, ft, fdt, s_new, dfric = contact_law(delta - d0, vn, vt, s, LAW[ct, 0], LAW[ct, 1],
-                                                         LAW[ct, 2], LAW[ct, 3], LAW[ct, 4], fric_el, dash_off,
-                                                         limit, dt)
+            vn, vtl, vta = _wall_lag_velocities(vx, vy, w, r, delta, nx, ny, cx, cy, bx, by, BV[b, 0], BV[b, 1],
+                                                BV[b, 2], arm_c)
+            vt = vtl - r * w
+            fn, fdn, ft, fdt, s_new, dfric = contact_law(delta - d0, vn, vt, s, LAW[ct, 0], LAW[ct, 1], LAW[ct, 2],
+                                                         LAW[ct, 3], LAW[ct, 4], fric_el, dash_off, limit, dt)
             WH[q, 0] = s_new
+            # energy (see PENDING): this step's dashpot and tangential-spring forces at the
+            # velocities of the step's start, the previous step's forces at the same velocities
+            fsp = ft - fdt
+            pv += (fdn + WH[q, 9]) * vn + (fdt + WH[q, 10]) * vta
+            pt += (fsp + WH[q, 11]) * vta
+            WH[q, 9] = fdn
+            WH[q, 10] = fdt
+            WH[q, 11] = fsp
             arm = r - 0.5 * delta if arm_c != 0 else r
             fx = fn * nx - ft * ny
             fy = fn * ny + ft * nx
-            fdx = fdn * nx - fdt * ny
-            fdy = fdn * ny + fdt * nx
             fxi += fx
             fyi += fy
             ti -= arm * ft
-            fdxi += fdx
-            fdyi += fdy
-            tdi -= arm * fdt
-            fsp = ft - fdt
-            fsx = -fsp * ny
-            fsy = fsp * nx
-            fsxi += fsx
-            fsyi += fsy
             rx = cx - bx
             ry = cy - by
             BF[tid, b, 0] -= fx
             BF[tid, b, 1] -= fy
             BF[tid, b, 2] -= rx * fy - ry * fx
-            BF[tid, b, 3] -= fdx
-            BF[tid, b, 4] -= fdy
-            BF[tid, b, 5] -= rx * fdy - ry * fdx
-            BF[tid, b, 6] -= fsx
-            BF[tid, b, 7] -= fsy
-            BF[tid, b, 8] -= rx * fsy - ry * fsx
             dfr += dfric
             nwall += 1
         FA[i, 0] += fxi
         FA[i, 1] += fyi
         FA[i, 2] += ti
-        FA[i, 3] += fdxi
-        FA[i, 4] += fdyi
-        FA[i, 5] += tdi
-        FA[i, 6] += fsxi
-        FA[i, 7] += fsyi
+    ACC[tid, 1] -= 0.5 * dt * pv
+    ACC[tid, 7] -= 0.5 * dt * pt
     ACC[tid, 2] += dfr
     ACC[tid, 4] += nwall
 
@@ -357,10 +412,11 @@ _U5 = np.uint64(5)
 _U6 = np.uint64(6)
 _U7 = np.uint64(7)
 _U8 = np.uint64(8)
+_UF = np.uint64(NFA)
 
 
 @njit(cache=True, error_model="numpy", fastmath=FASTMATH)
-def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, LAW, FLG, ACC):
+def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, HE2, LAW, FLG, ACC):
     """Pair forces of rows lo:hi; discs i >= fuse_from are integrated right after their row.
 
     Fusing is exact: row i holds only pairs j > i, so once row i is done all forces on
@@ -370,22 +426,22 @@ def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj,
     Returns the largest ghost index (-1 if none).
 
     The loop is compiled three times (:func:`_rows_impl` inlined with constant
-    arguments): the default law (LAMMPS's choices) with and without ghost forces (the
-    last chunk has none), and any other law. Constant options remove their branches
-    and the code they keep alive from the hot loop: ~15% of its time.
+    arguments): the default law (LAMMPS's choices) with and without
+    ghost forces (the last chunk has none), and any other law. Constant options remove
+    their branches and the code they keep alive from the hot loop: ~15% of its time.
     """
     if _default_friction(FLG):
         if hi == PS2.shape[0]:
-            return _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, LAW, ACC,
-                              0, 0, 1, False)
-        return _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, LAW, ACC,
+            return _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, HE2, LAW,
+                              ACC, 0, 0, 1, False)
+        return _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, HE2, LAW, ACC,
                           0, 0, 1, True)
-    return _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, LAW, ACC, FLG[0],
-                      FLG[1], FLG[2], True)
+    return _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, HE2, LAW, ACC,
+                      FLG[0], FLG[1], FLG[2], True)
 
 
 @njit(inline="always", error_model="numpy", fastmath=FASTMATH)
-def _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, LAW, ACC, fric_el,
+def _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, HE2, LAW, ACC, fric_el,
                dash_off, limit, ghosts):
     """The body of :func:`_rows`; ``ghosts`` False: no row reaches beyond ``hi``.
 
@@ -395,6 +451,7 @@ def _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart
     PS = PS2.reshape(PS2.size)
     FA = FA2.reshape(FA2.size)
     H = H2.reshape(H2.size)
+    HE = HE2.reshape(HE2.size)
     kn = LAW[0, 0]
     ks = LAW[0, 1]
     eta_n = LAW[0, 2]
@@ -404,14 +461,15 @@ def _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart
     gmax = -1
     ncont = 0
     dfr = 0.0
-    dvis = 0.0
-    etan = 0.0
+    pv = 0.0
+    pt = 0.0
     md2 = ACC[tid, 5]
     sp2 = ACC[tid, 6]
     uhi = np.uint64(hi)
     for i in range(lo, hi):
         iu = np.uint64(i)
         i8 = iu * _U8
+        i4 = iu * _UF
         px = PS[i8]
         py = PS[i8 + _U1]
         vx = PS[i8 + _U2]
@@ -421,11 +479,6 @@ def _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart
         fxi = 0.0
         fyi = 0.0
         ti = 0.0
-        fdxi = 0.0
-        fdyi = 0.0
-        tdi = 0.0
-        fsxi = 0.0
-        fsyi = 0.0
         p0 = np.uint64(nstart[iu])
         p1 = np.uint64(nstart[iu + _U1])
         p = p0
@@ -433,97 +486,91 @@ def _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart
             ju = np.uint64(nj[p])
             j8 = ju * _U8
             p2 = p * _U2
+            p3 = p * _U3
             dx = px - PS[j8]
             dy = py - PS[j8 + _U1]
             rj = PS[j8 + _U5]
             rs = r + rj
             rsq = _dist2(dx, dy)
             if rsq >= rs * rs:
+                # apart: the spring's energy is lost, the reference overlap is gone
                 s_old = H[p2]
                 if s_old != 0.0:
                     dfr += hks * s_old * s_old
                     H[p2] = 0.0
                 if H[p2 + _U1] != 0.0:
                     H[p2 + _U1] = 0.0
+                if HE[p3] != 0.0 or HE[p3 + _U1] != 0.0 or HE[p3 + _U2] != 0.0:
+                    pv, pt = _book_pending(pv, pt, HE, p3, dx, dy, vx - PS[j8 + _U2], vy - PS[j8 + _U3], r, w, rj,
+                                           PS[j8 + _U4])
                 p += _U1
                 continue
             d = np.sqrt(rsq)
             delta = rs - d
             d0 = H[p2 + _U1]
             if delta <= d0:
+                # inside the reference overlap: no force, and the reference follows the
+                # contact as it opens
                 H[p2 + _U1] = delta
                 s_old = H[p2]
                 if s_old != 0.0:
                     dfr += hks * s_old * s_old
                     H[p2] = 0.0
+                if HE[p3] != 0.0 or HE[p3 + _U1] != 0.0 or HE[p3 + _U2] != 0.0:
+                    pv, pt = _book_pending(pv, pt, HE, p3, dx, dy, vx - PS[j8 + _U2], vy - PS[j8 + _U3], r, w, rj,
+                                           PS[j8 + _U4])
                 p += _U1
                 continue
-            if d > 0.0:
-                inv = 1.0 / d
-                nx = dx * inv
-                ny = dy * inv
-            else:
-                nx = 0.0
-                ny = 1.0
+            # coincident centres (d = 0) push along +y, without a branch: a branch here, never
+            # taken, cost ~10% of the loop
+            inv = 1.0 / max(d, 1e-300)
+            nx = dx * inv
+            ny = dy * inv + (d == 0.0) * 1.0
             vrx = vx - PS[j8 + _U2]
             vry = vy - PS[j8 + _U3]
+            wj = PS[j8 + _U4]
             vn = vrx * nx + vry * ny
-            vt = -vrx * ny + vry * nx - (r * w + rj * PS[j8 + _U4])
+            vtl = -vrx * ny + vry * nx
+            vt = vtl - (r * w + rj * wj)
             fn, fdn, ft, fdt, s_new, dfric = contact_law(delta - d0, vn, vt, H[p2], kn, ks, eta_n, eta_s, mu,
                                                          fric_el, dash_off, limit, dt)
             H[p2] = s_new
             dfr += dfric
             ncont += 1
-            fx = fn * nx - ft * ny
-            fy = fn * ny + ft * nx
-            fdx = fdn * nx - fdt * ny
-            fdy = fdn * ny + fdt * nx
             armi = r - 0.5 * delta
             armj = rj - 0.5 * delta
+            # energy (see PENDING): this step's dashpot and tangential-spring forces at the
+            # velocities of the step's start, the previous step's forces at the same velocities
+            vta = vtl - (armi * w + armj * wj)
+            fsp = ft - fdt
+            pv += (fdn + HE[p3]) * vn + (fdt + HE[p3 + _U1]) * vta
+            pt += (fsp + HE[p3 + _U2]) * vta
+            HE[p3] = fdn
+            HE[p3 + _U1] = fdt
+            HE[p3 + _U2] = fsp
+            fx = fn * nx - ft * ny
+            fy = fn * ny + ft * nx
             fxi += fx
             fyi += fy
             ti -= armi * ft
-            fdxi += fdx
-            fdyi += fdy
-            tdi -= armi * fdt
-            fsp = ft - fdt
-            fsx = -fsp * ny
-            fsy = fsp * nx
-            fsxi += fsx
-            fsyi += fsy
             if not ghosts or ju < uhi:
-                FA[j8] -= fx
-                FA[j8 + _U1] -= fy
-                FA[j8 + _U2] -= armj * ft
-                FA[j8 + _U3] -= fdx
-                FA[j8 + _U4] -= fdy
-                FA[j8 + _U5] -= armj * fdt
-                FA[j8 + _U6] -= fsx
-                FA[j8 + _U7] -= fsy
+                j4 = ju * _UF
+                FA[j4] -= fx
+                FA[j4 + _U1] -= fy
+                FA[j4 + _U2] -= armj * ft
             else:
                 j = nj[p]
                 G[tid, j, 0] -= fx
                 G[tid, j, 1] -= fy
                 G[tid, j, 2] -= armj * ft
-                G[tid, j, 3] -= fdx
-                G[tid, j, 4] -= fdy
-                G[tid, j, 5] -= armj * fdt
-                G[tid, j, 6] -= fsx
-                G[tid, j, 7] -= fsy
                 if j > gmax:
                     gmax = j
             p += _U1
         if i >= fuse_from:
             # ---- symplectic Euler of disc i (velocity, then position)
-            fxi += FA[i8]
-            fyi += FA[i8 + _U1]
-            ti += FA[i8 + _U2]
-            fdxi += FA[i8 + _U3]
-            fdyi += FA[i8 + _U4]
-            tdi += FA[i8 + _U5]
-            fsxi += FA[i8 + _U6]
-            fsyi += FA[i8 + _U7]
-            tsi = ti - tdi
+            fxi += FA[i4]
+            fyi += FA[i4 + _U1]
+            ti += FA[i4 + _U2]
             im = PS[i8 + _U7]
             if im > 0.0:
                 vx1 = vx + dt * (fxi * im + gx)
@@ -533,10 +580,6 @@ def _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart
                 vx1 = 0.0
                 vy1 = 0.0
                 w1 = 0.0
-            # dashpot power with the step-mean velocity: exactly how symplectic Euler
-            # changes the kinetic energy, so the viscous term has no O(dt) bias
-            dvis -= fdxi * (vx + vx1) + fdyi * (vy + vy1) + tdi * (w + w1)
-            etan -= fsxi * (vx + vx1) + fsyi * (vy + vy1) + tsi * (w + w1)
             PS[i8 + _U2] = vx1
             PS[i8 + _U3] = vy1
             PS[i8 + _U4] = w1
@@ -545,14 +588,9 @@ def _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart
             PS[i8] = x
             PS[i8 + _U1] = y
             PS[i8 + _U6] += dt * w1
-            FA[i8] = 0.0
-            FA[i8 + _U1] = 0.0
-            FA[i8 + _U2] = 0.0
-            FA[i8 + _U3] = 0.0
-            FA[i8 + _U4] = 0.0
-            FA[i8 + _U5] = 0.0
-            FA[i8 + _U6] = 0.0
-            FA[i8 + _U7] = 0.0
+            FA[i4] = 0.0
+            FA[i4 + _U1] = 0.0
+            FA[i4 + _U2] = 0.0
             ddx = x - XR[iu, 0]
             ddy = y - XR[iu, 1]
             dd = ddx * ddx + ddy * ddy
@@ -562,16 +600,11 @@ def _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart
             if not (sp <= sp2):
                 sp2 = sp
         else:
-            FA[i8] += fxi
-            FA[i8 + _U1] += fyi
-            FA[i8 + _U2] += ti
-            FA[i8 + _U3] += fdxi
-            FA[i8 + _U4] += fdyi
-            FA[i8 + _U5] += tdi
-            FA[i8 + _U6] += fsxi
-            FA[i8 + _U7] += fsyi
-    ACC[tid, 1] += 0.5 * dt * dvis
-    ACC[tid, 7] += 0.5 * dt * etan
+            FA[i4] += fxi
+            FA[i4 + _U1] += fyi
+            FA[i4 + _U2] += ti
+    ACC[tid, 1] -= 0.5 * dt * pv
+    ACC[tid, 7] -= 0.5 * dt * pt
     ACC[tid, 2] += dfr
     ACC[tid, 3] += ncont
     ACC[tid, 5] = md2
@@ -583,14 +616,12 @@ def _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart
 def _integrate_rows(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC):
     """Symplectic Euler of discs lo:hi after adding the ghost forces other threads left for them."""
     T = GR.shape[0]
-    dvis = 0.0
-    etan = 0.0
     md2 = ACC[tid, 5]
     sp2 = ACC[tid, 6]
     for i in range(lo, hi):
         for u in range(T):
             if GR[u, 0] <= i and i <= GR[u, 1]:
-                for k in range(NFA):
+                for k in range(3):
                     FA[i, k] += G[u, i, k]
                     G[u, i, k] = 0.0
         vx = PS[i, 2]
@@ -605,8 +636,6 @@ def _integrate_rows(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC):
             vx1 = 0.0
             vy1 = 0.0
             w1 = 0.0
-        dvis -= FA[i, 3] * (vx + vx1) + FA[i, 4] * (vy + vy1) + FA[i, 5] * (w + w1)
-        etan -= FA[i, 6] * (vx + vx1) + FA[i, 7] * (vy + vy1) + (FA[i, 2] - FA[i, 5]) * (w + w1)
         PS[i, 2] = vx1
         PS[i, 3] = vy1
         PS[i, 4] = w1
@@ -615,7 +644,7 @@ def _integrate_rows(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC):
         PS[i, 0] = x
         PS[i, 1] = y
         PS[i, 6] += dt * w1
-        for k in range(NFA):
+        for k in range(3):
             FA[i, k] = 0.0
         ddx = x - XR[i, 0]
         ddy = y - XR[i, 1]
@@ -625,8 +654,6 @@ def _integrate_rows(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC):
         sp = vx1 * vx1 + vy1 * vy1
         if not (sp <= sp2):
             sp2 = sp
-    ACC[tid, 1] += 0.5 * dt * dvis
-    ACC[tid, 7] += 0.5 * dt * etan
     ACC[tid, 5] = md2
     ACC[tid, 6] = sp2
 
@@ -653,22 +680,10 @@ def _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC):
         fx = 0.0
         fy = 0.0
         tq = 0.0
-        fdx = 0.0
-        fdy = 0.0
-        fdt = 0.0
-        fsx = 0.0
-        fsy = 0.0
-        fst = 0.0
         for t in range(T):
             fx += BF[t, b, 0]
             fy += BF[t, b, 1]
             tq += BF[t, b, 2]
-            fdx += BF[t, b, 3]
-            fdy += BF[t, b, 4]
-            fdt += BF[t, b, 5]
-            fsx += BF[t, b, 6]
-            fsy += BF[t, b, 7]
-            fst += BF[t, b, 8]
         BFS[b, 0] += dt * fx
         BFS[b, 1] += dt * fy
         BFS[b, 2] += dt * tq
@@ -680,8 +695,6 @@ def _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC):
             w = BV[b, 2]
             # the actuator supplies minus the contact force the discs exert on the body
             ACC[0, 0] -= dt * (fx * vx + fy * vy + tq * w)
-            ACC[0, 1] -= dt * (fdx * vx + fdy * vy + fdt * w)
-            ACC[0, 7] -= dt * (fsx * vx + fsy * vy + fst * w)
             BP[b, 0] += dt * vx
             BP[b, 1] += dt * vy
             BP[b, 2] += dt * w
@@ -700,8 +713,6 @@ def _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC):
             mvy = 0.5 * (vy0 + vy1)
             mw = 0.5 * (w0 + w1)
             ACC[0, 0] += dt * (BM[b, 3] * mvx + BM[b, 4] * mvy + BM[b, 5] * mw)
-            ACC[0, 1] -= dt * (fdx * mvx + fdy * mvy + fdt * mw)
-            ACC[0, 7] -= dt * (fsx * mvx + fsy * mvy + fst * mw)
             BV[b, 0] = vx1
             BV[b, 1] = vy1
             BV[b, 2] = w1
@@ -724,12 +735,16 @@ def _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC):
 # --------------------------------------------------------------------------------------
 # Step loops
 # --------------------------------------------------------------------------------------
-@njit(cache=True, error_model="numpy")
-def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, ws, WI, WH,
+@njit(error_model="numpy")
+def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, HE, ws, WI, WH,
                BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC):
     """Run up to nsteps fused steps on one thread.
 
     Returns (steps_done, status): 0 finished, 1 lists need a rebuild, 2 blow-up.
+
+    Not cached on disk, unlike the kernels it calls: compiled in each process (~0.2 s),
+    ``python -m dem.bench --n 2500`` ran 31.8-32.4 M particle-steps/s; loaded from
+    numba's cache, the same object code ran 28.1-28.2 M (numba 0.68, this machine).
     """
     N = PS.shape[0]
     for step in range(nsteps):
@@ -737,7 +752,7 @@ def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H,
         for k in range(3, 7):
             ACC[0, k] = 0.0
         _walls(0, N, 0, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
-        _rows(0, N, 0, 0, dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H, LAW, FLG, ACC)
+        _rows(0, N, 0, 0, dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H, HE, LAW, FLG, ACC)
         bd = _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC)
         if not (ACC[0, 6] <= vmax2):
             return step + 1, 2
@@ -748,8 +763,8 @@ def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H,
 
 
 @njit(cache=True, error_model="numpy")
-def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, ws, WI, WH, BP, BV, BI, BM,
-                  VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks, fuse, GR, SYNC, MS, BD):
+def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, HE, ws, WI, WH, BP, BV, BI,
+                  BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks, fuse, GR, SYNC, MS, BD):
     """The steps of thread t in :func:`run_parallel`; returns (steps_done, status) like run_serial.
 
     Per step: rows of its chunk (forces on later chunks' discs go to its ghost buffer) |
@@ -765,12 +780,12 @@ def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, 
     nb = BF.shape[1]
     for step in range(nsteps):
         for b in range(nb):
-            for k in range(9):
+            for k in range(3):
                 BF[t, b, k] = 0.0
         for k in range(3, 7):
             ACC[t, k] = 0.0
         _walls(lo, hi, t, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
-        g = _rows(lo, hi, t, fuse[t], dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H, LAW, FLG, ACC)
+        g = _rows(lo, hi, t, fuse[t], dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H, HE, LAW, FLG, ACC)
         GR[t, 0] = hi
         GR[t, 1] = g
         _sync.barrier(SYNC, T)
@@ -801,7 +816,7 @@ def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, 
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def run_parallel(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, ws, WI, WH,
+def run_parallel(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, HE, ws, WI, WH,
                  BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks, fuse, GR, max_spins):
     """Like :func:`run_serial` on T = len(chunks) - 1 threads, in one parallel region.
 
@@ -819,9 +834,9 @@ def run_parallel(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, 
     OUT = np.zeros((T, 2), np.int64)
     for t in prange(T):
         if _sync.rendezvous(SYNC, T, max_spins):
-            done, status = _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, ws,
-                                         WI, WH, BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks, fuse,
-                                         GR, SYNC, MS, BD)
+            done, status = _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, HE,
+                                         ws, WI, WH, BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks,
+                                         fuse, GR, SYNC, MS, BD)
             OUT[t, 0] = done
             OUT[t, 1] = status
         else:
@@ -851,12 +866,53 @@ def halo_ends(chunks, nstart, nj):
 
 
 @njit(cache=True)
-def force_pass(dt, PS, FA, nstart, nj, H, ws, WI, WH, BP, BV, BI, VW, BF, G, LAW, FLG, ACC):
-    """One force evaluation without integration (for tests): fills FA, BF, updates H, WH."""
+def force_pass(dt, PS, FA, nstart, nj, H, HE, ws, WI, WH, BP, BV, BI, VW, BF, G, LAW, FLG, ACC):
+    """One force evaluation without integration (for tests): fills FA, BF, updates H, HE, WH."""
     XR = np.zeros((PS.shape[0], 2))
     _walls(0, PS.shape[0], 0, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
-    _rows(0, PS.shape[0], 0, PS.shape[0], dt, 0.0, 0.0, PS, FA, PS[:, 7].copy(), XR, G, nstart, nj, H, LAW, FLG,
+    _rows(0, PS.shape[0], 0, PS.shape[0], dt, 0.0, 0.0, PS, FA, PS[:, 7].copy(), XR, G, nstart, nj, H, HE, LAW, FLG,
           ACC)
+
+
+@njit(cache=True, error_model="numpy", fastmath=FASTMATH)
+def close_pending(dt, PS, nstart, nj, HE, ws, WI, WH, BP, BV, BI, VW, FLG, ACC):
+    """Book the energy terms still pending (:data:`PENDING`) with the current velocities and clear them.
+
+    Exactly what the next step would add first, so runs split into kernel calls book the
+    same energy as one call; the lists and the saved state then carry nothing pending.
+    """
+    pv = 0.0
+    pt = 0.0
+    arm_c = FLG[3]
+    for i in range(PS.shape[0]):
+        for p in range(nstart[i], nstart[i + 1]):
+            if HE[p, 0] != 0.0 or HE[p, 1] != 0.0 or HE[p, 2] != 0.0:
+                j = nj[p]
+                vn, vta = _pair_lag_velocities(PS[i, 0] - PS[j, 0], PS[i, 1] - PS[j, 1], PS[i, 2] - PS[j, 2],
+                                               PS[i, 3] - PS[j, 3], PS[i, 5], PS[i, 4], PS[j, 5], PS[j, 4])
+                pv += HE[p, 0] * vn + HE[p, 1] * vta
+                pt += HE[p, 2] * vta
+                HE[p, 0] = 0.0
+                HE[p, 1] = 0.0
+                HE[p, 2] = 0.0
+        for q in range(ws[i], ws[i + 1]):
+            if WH[q, 9] != 0.0 or WH[q, 10] != 0.0 or WH[q, 11] != 0.0:
+                b = WI[q, 1]
+                i0 = WI[q, 7]
+                i1 = WI[q, 8]
+                i2 = WI[q, 9]
+                touching, delta, nx, ny, cx, cy = wall_geometry(WI[q, 0], PS[i, 0], PS[i, 1], PS[i, 5], VW[i0, 0],
+                                                                VW[i0, 1], VW[i1, 0], VW[i1, 1], VW[i2, 0],
+                                                                VW[i2, 1], WI[q, 10], WI[q, 11])
+                vn, vtl, vta = _wall_lag_velocities(PS[i, 2], PS[i, 3], PS[i, 4], PS[i, 5], delta, nx, ny, cx, cy,
+                                                    BP[b, 0], BP[b, 1], BV[b, 0], BV[b, 1], BV[b, 2], arm_c)
+                pv += WH[q, 9] * vn + WH[q, 10] * vta
+                pt += WH[q, 11] * vta
+                WH[q, 9] = 0.0
+                WH[q, 10] = 0.0
+                WH[q, 11] = 0.0
+    ACC[0, 1] -= 0.5 * dt * pv
+    ACC[0, 7] -= 0.5 * dt * pt
 
 
 # --------------------------------------------------------------------------------------

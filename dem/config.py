@@ -36,11 +36,11 @@ MIN_DISCS_PER_THREAD = 200
 #: of two threads: on the 563-rod default specimen the wall loop took ~37 ns per candidate
 #: and the pair loop ~11 ns per candidate pair (each timed alone, one thread).
 WALL_CANDIDATE_COST = 3.0
-#: Padding rows (of 9 float64) after each thread's body-force buffer: adjacent buffers
-#: shared a cache line that bounced between the cores at every wall contact.
-#: ``python -m dem.bench --n 600 --threads 2``, three runs each: 15.5-15.8 us per step
-#: padded, 17.3-17.4 us (and one run at 23.9) unpadded.
-BODY_FORCE_PAD = 2
+#: Padding rows (of 3 float64) after each thread's body-force buffer, 144 bytes: adjacent
+#: buffers shared a cache line that bounced between the cores at every wall contact.
+#: ``python -m dem.bench --n 600 --threads 2``, three runs each (with 9-column rows, 2 rows
+#: of padding): 15.5-15.8 us per step padded, 17.3-17.4 us (and one run at 23.9) unpadded.
+BODY_FORCE_PAD = 6
 #: Busy-wait iterations of an idle OpenMP (libgomp) thread before it sleeps, set as
 #: GOMP_SPINCOUNT unless the environment sets it. A two-thread step meets at one barrier;
 #: on a shared 2-core machine libgomp's default (300000, milliseconds of spinning) let

@@ -15,9 +15,11 @@ Terms (all J per metre of rod):
 
 Balance: ``residual = kinetic + strain + potential + viscous + friction - external -
 E_mech(0)``. The dashpot and tangential-spring powers are taken with the step-mean
-velocity of each disc, which is exactly how symplectic Euler changes kinetic energy; the
-residual is then the integrator's own error on the normal springs (its shadow-energy
-oscillation, and an O(dt) loss or gain at each impact).
+relative velocity of each contact, which is how symplectic Euler changes kinetic energy
+(the second half of each step's term is booked at the next step, with that step's
+contact normal: see ``dem._kernels``, "PENDING"); the residual is then the integrator's
+own error on the normal springs (its shadow-energy oscillation, and an O(dt) loss or gain
+at each impact).
 """
 
 from __future__ import annotations

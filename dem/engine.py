@@ -289,7 +289,7 @@ class Simulation:
         K.update_world_vertices(self.BP, self.BI, self.VL, self.VW)
         self.VR = self.VW.copy()
         # padded per thread: threads writing their own body forces must not share cache lines
-        self.BF = np.zeros((self.threads, nb + (config.BODY_FORCE_PAD if self.threads > 1 else 0), 9))
+        self.BF = np.zeros((self.threads, nb + (config.BODY_FORCE_PAD if self.threads > 1 else 0), K.NBF))
         self.BFS = np.zeros((nb, 4))
         # per-thread rows of accumulators 128 bytes apart (NACC used of 2 NACC): two
         # threads must never write into one cache line (see config.BODY_FORCE_PAD)
@@ -301,6 +301,7 @@ class Simulation:
         self.nstart = np.zeros(n + 1, np.int64)
         self.nj = np.zeros(0, np.int32)
         self.H = np.zeros((0, 2))
+        self.HE = np.zeros((0, K.NHE))
         self.ws = np.zeros(n + 1, np.int64)
         self.WI = np.zeros((0, K.NWI), np.int64)
         self.WH = np.zeros((0, K.NWH))
@@ -325,6 +326,8 @@ class Simulation:
                                                      cell, self.skin, self.nstart, self.nj, self.H)
         self.ws, self.WI, self.WH = K.build_walls(self.PS, ordr, self.skin, self.BI, self.VW, self.ws, self.WI,
                                                   self.WH)
+        # nothing is pending between kernel calls (K.close_pending), so the new lists start clear
+        self.HE = np.zeros((self.nj.shape[0], K.NHE))
         if first:
             self._import_contacts(self._state.contacts)
         self.XR = np.ascontiguousarray(self.PS[:, 0:2])
@@ -445,18 +448,23 @@ class Simulation:
 
     def _kernel(self, nsteps, gx, gy):
         args = (nsteps, self.dt, gx, gy, self.skin, self._vmax2, self.PS, self.FA, self.invI, self.XR, self.nstart,
-                self.nj, self.H, self.ws, self.WI, self.WH, self.BP, self.BV, self.BI, self.BM, self.VL, self.VW,
-                self.VR, self.BF, self.BFS, self.G, self.LAW, self.FLG, self.ACC)
+                self.nj, self.H, self.HE, self.ws, self.WI, self.WH, self.BP, self.BV, self.BI, self.BM, self.VL,
+                self.VW, self.VR, self.BF, self.BFS, self.G, self.LAW, self.FLG, self.ACC)
+        status = 3
         if self.threads > 1:
             nd, status = K.run_parallel(*args, self.chunks, self.fuse, self.GR, self.rendezvous_spins)
-            if status != 3:
-                return nd, status
-            # the threads did not all start (nothing was changed): these steps on one thread
-            log.warning("the %d numba threads did not start together; running these steps on one thread",
-                        self.threads)
-            self.ACC[0, 5] = self.ACC[:, 5].max()
-            self.ACC[1:, 3:7] = 0.0
-        return K.run_serial(*args)
+            if status == 3:
+                # the threads did not all start (nothing was changed): these steps on one thread
+                log.warning("the %d numba threads did not start together; running these steps on one thread",
+                            self.threads)
+                self.ACC[0, 5] = self.ACC[:, 5].max()
+                self.ACC[1:, 3:7] = 0.0
+        if status == 3:
+            nd, status = K.run_serial(*args)
+        # the energy terms the next step would book first (see dem._kernels, PENDING)
+        K.close_pending(self.dt, self.PS, self.nstart, self.nj, self.HE, self.ws, self.WI, self.WH, self.BP, self.BV,
+                        self.BI, self.VW, self.FLG, self.ACC)
+        return nd, status
 
     def _collect(self):
         led = self._state.energy
