@@ -262,31 +262,34 @@ def _default_friction(FLG):
 
 
 @njit(cache=True, error_model="numpy")
-def _walls(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC):
+def _walls(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC):
     """Disc-wall contact forces of discs lo:hi, added to FA and the body buffers BF[tid].
+
+    ``wd``: the discs that have wall candidates, ascending (most discs have none).
 
     A loop of its own: inside the pair loop, the extra stores and branches cost the pair
     kernel half of its speed. Compiled for the default law (constant options, as in
     :func:`_rows`) and for any other.
     """
     if _default_friction(FLG) and FLG[3] == 0:
-        _walls_impl(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, ACC, 0, 0, 1, 0)
+        _walls_impl(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, ACC, 0, 0, 1, 0)
     else:
-        _walls_impl(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, ACC, FLG[0], FLG[1], FLG[2], FLG[3])
+        _walls_impl(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, ACC, FLG[0], FLG[1], FLG[2],
+                    FLG[3])
 
 
 @njit(inline="always", error_model="numpy")
-def _walls_impl(lo, hi, tid, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, ACC, fric_el, dash_off, limit, arm_c):
+def _walls_impl(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, ACC, fric_el, dash_off, limit,
+                arm_c):
     """The body of :func:`_walls`."""
     dfr = 0.0
     pv = 0.0
     pt = 0.0
     nwall = 0
-    for i in range(lo, hi):
+    for k in range(np.searchsorted(wd, lo), np.searchsorted(wd, hi)):
+        i = wd[k]
         q0 = ws[i]
         q1 = ws[i + 1]
-        if q1 == q0:
-            continue
         px = PS[i, 0]
         py = PS[i, 1]
         vx = PS[i, 2]
@@ -736,7 +739,7 @@ def _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC):
 # Step loops
 # --------------------------------------------------------------------------------------
 @njit(error_model="numpy")
-def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, HE, ws, WI, WH,
+def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, HE, ws, wd, WI, WH,
                BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC):
     """Run up to nsteps fused steps on one thread.
 
@@ -751,7 +754,7 @@ def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H,
         BF[:] = 0.0
         for k in range(3, 7):
             ACC[0, k] = 0.0
-        _walls(0, N, 0, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
+        _walls(0, N, 0, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
         _rows(0, N, 0, 0, dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H, HE, LAW, FLG, ACC)
         bd = _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC)
         if not (ACC[0, 6] <= vmax2):
@@ -763,8 +766,8 @@ def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H,
 
 
 @njit(cache=True, error_model="numpy")
-def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, HE, ws, WI, WH, BP, BV, BI,
-                  BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks, fuse, GR, SYNC, MS, BD):
+def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, HE, ws, wd, WI, WH, BP, BV,
+                  BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks, fuse, GR, SYNC, MS, BD):
     """The steps of thread t in :func:`run_parallel`; returns (steps_done, status) like run_serial.
 
     Per step: rows of its chunk (forces on later chunks' discs go to its ghost buffer) |
@@ -784,7 +787,7 @@ def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, 
                 BF[t, b, k] = 0.0
         for k in range(3, 7):
             ACC[t, k] = 0.0
-        _walls(lo, hi, t, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
+        _walls(lo, hi, t, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
         g = _rows(lo, hi, t, fuse[t], dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H, HE, LAW, FLG, ACC)
         GR[t, 0] = hi
         GR[t, 1] = g
@@ -816,7 +819,7 @@ def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, 
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def run_parallel(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, HE, ws, WI, WH,
+def run_parallel(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, HE, ws, wd, WI, WH,
                  BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks, fuse, GR, max_spins):
     """Like :func:`run_serial` on T = len(chunks) - 1 threads, in one parallel region.
 
@@ -835,7 +838,7 @@ def run_parallel(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, 
     for t in prange(T):
         if _sync.rendezvous(SYNC, T, max_spins):
             done, status = _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, HE,
-                                         ws, WI, WH, BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks,
+                                         ws, wd, WI, WH, BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks,
                                          fuse, GR, SYNC, MS, BD)
             OUT[t, 0] = done
             OUT[t, 1] = status
@@ -869,7 +872,7 @@ def halo_ends(chunks, nstart, nj):
 def force_pass(dt, PS, FA, nstart, nj, H, HE, ws, WI, WH, BP, BV, BI, VW, BF, G, LAW, FLG, ACC):
     """One force evaluation without integration (for tests): fills FA, BF, updates H, HE, WH."""
     XR = np.zeros((PS.shape[0], 2))
-    _walls(0, PS.shape[0], 0, dt, PS, FA, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
+    _walls(0, PS.shape[0], 0, dt, PS, FA, ws, wall_discs(ws), WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
     _rows(0, PS.shape[0], 0, PS.shape[0], dt, 0.0, 0.0, PS, FA, PS[:, 7].copy(), XR, G, nstart, nj, H, HE, LAW, FLG,
           ACC)
 
@@ -1042,6 +1045,12 @@ def build_pairs(PS, order, cstart, ncx, ncy, x0, y0, cell, skin, old_nstart, old
                                     H[p, 0] = sign * old_H[op, 0]
                                     H[p, 1] = old_H[op, 1]
     return nstart, nj, H
+
+
+@njit(cache=True)
+def wall_discs(ws):
+    """The discs that have disc-wall candidates (CSR starts ``ws``), ascending."""
+    return np.nonzero(ws[1:] > ws[:-1])[0]
 
 
 @njit(cache=True)

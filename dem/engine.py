@@ -303,6 +303,7 @@ class Simulation:
         self.H = np.zeros((0, 2))
         self.HE = np.zeros((0, K.NHE))
         self.ws = np.zeros(n + 1, np.int64)
+        self.wd = np.zeros(0, np.int64)
         self.WI = np.zeros((0, K.NWI), np.int64)
         self.WH = np.zeros((0, K.NWH))
         self.G = np.zeros((self.threads, n if self.threads > 1 else 1, K.NFA))
@@ -326,6 +327,7 @@ class Simulation:
                                                      cell, self.skin, self.nstart, self.nj, self.H)
         self.ws, self.WI, self.WH = K.build_walls(self.PS, ordr, self.skin, self.BI, self.VW, self.ws, self.WI,
                                                   self.WH)
+        self.wd = K.wall_discs(self.ws)
         # nothing is pending between kernel calls (K.close_pending), so the new lists start clear
         self.HE = np.zeros((self.nj.shape[0], K.NHE))
         if first:
@@ -448,8 +450,8 @@ class Simulation:
 
     def _kernel(self, nsteps, gx, gy):
         args = (nsteps, self.dt, gx, gy, self.skin, self._vmax2, self.PS, self.FA, self.invI, self.XR, self.nstart,
-                self.nj, self.H, self.HE, self.ws, self.WI, self.WH, self.BP, self.BV, self.BI, self.BM, self.VL,
-                self.VW, self.VR, self.BF, self.BFS, self.G, self.LAW, self.FLG, self.ACC)
+                self.nj, self.H, self.HE, self.ws, self.wd, self.WI, self.WH, self.BP, self.BV, self.BI, self.BM,
+                self.VL, self.VW, self.VR, self.BF, self.BFS, self.G, self.LAW, self.FLG, self.ACC)
         status = 3
         if self.threads > 1:
             nd, status = K.run_parallel(*args, self.chunks, self.fuse, self.GR, self.rendezvous_spins)
