@@ -1,4 +1,5 @@
-"""Energy accounting: the balance closes over a settling + pushing run; bad balances warn."""
+"""Energy accounting: the balance closes over a settling + pushing run and over oblique impacts
+booked in one call or many; bad balances warn."""
 
 from __future__ import annotations
 
@@ -86,3 +87,42 @@ def test_bad_balance_warns(caplog):
     assert any("ENERGY BALANCE" in m for m in caplog.messages)
     # while the same run's real error is small
     assert sim.energy()["error_rel"] < 0.01
+
+
+def _oblique_impacts():
+    """A spinning disc hits a floor obliquely while two discs collide off-centre: both
+    contacts slide, stick and open again, so every dashpot and spring term is exercised."""
+    r = 0.0045
+    d = Discs.from_radii([[0.0, r + 2e-5], [0.05, 0.01], [0.05 + 2 * r + 2e-5, 0.01 + 0.4 * r]], [r, r, 0.0025],
+                         RHO, v=[[0.4, -0.5], [0.3, 0.0], [-0.3, 0.0]], omega=[40.0, 0.0, -25.0])
+    floor = Body.from_world([[-0.1, 0.0], [0.2, 0.0]], closed=False, name="floor")
+    m = RHO * math.pi * r * r
+    kn = 1.0e7
+    p = ContactParams(kn, kn / 3, 0.3 * 2 * math.sqrt(kn * m / 2), 0.1 * 2 * math.sqrt(kn * m / 2), 0.3)
+    return State(d, bodies=[floor]), ContactLaw(p, p, p)
+
+
+def test_dissipation_of_opening_contacts_is_booked_whether_or_not_the_run_is_split():
+    # the second half of each step's dashpot/spring energy is booked at the next step --
+    # inside the kernel, also on the step a contact opens -- or, when the run returns,
+    # by close_pending: a run of one call and the same run in one-step calls must agree.
+    # Gravity changes the velocities after a contact opens, so a term booked late differs
+    st, law = _oblique_impacts()
+    # a quarter of the safe step: the integrator's own error on this impact is then 1.4e-4
+    # of the kinetic energy (2.2e-3 at the safe step, falling as dt^2)
+    dt = Simulation(st, law).dt / 4
+    n = 16000
+    whole = Simulation(st, law, gravity=(0.0, -9.81), dt=dt)
+    whole.run(n_steps=n)
+    split = Simulation(st, law, gravity=(0.0, -9.81), dt=dt)
+    for _ in range(n):
+        split.run(n_steps=1)
+    assert np.array_equal(whole.positions(), split.positions())
+    assert whole.state.contacts.n == 0  # every contact has opened again
+    ew, es = whole.energy(), split.energy()
+    ke0 = Simulation(st, law).energy()["kinetic"]
+    assert ew["viscous"] > 0.05 * ke0 and ew["friction"] > 0.01 * ke0  # both really dissipated
+    for key in ("viscous", "friction", "kinetic"):
+        assert ew[key] == pytest.approx(es[key], rel=1e-12, abs=1e-15 * ke0)
+    # and what was dissipated is what the discs lost
+    assert abs(ew["residual"]) < 5e-4 * ke0, ew["residual"] / ke0
