@@ -47,7 +47,7 @@ forces in HE / WH[:, 9:12] to book the second half at the next step, with that s
 contact normal and lever arms: exact up to the rotation of the contact in one step.
 :func:`close_pending` books what is left when a run returns. Per-disc sums of the
 dashpot and spring forces (five more accumulator columns, the scheme until Dec 2026)
-were exact but cost ~20% of a step; on the settle-and-push run of
+were exact but cost 15-20% of a step; on the settle-and-push run of
 ``tests/test_dem_energy.py`` the two schemes' viscous totals differ by 1e-5 of
 themselves and the balance errors are 6.85e-4 (sums) and 7.02e-4 (pending) of the energy
 that entered.

@@ -34,7 +34,9 @@ ENERGY_MIN_SCALE = 1e-15
 MIN_DISCS_PER_THREAD = 200
 #: Work of one disc-wall candidate in units of one candidate pair, for balancing the rows
 #: of two threads: on the 563-rod default specimen the wall loop took ~37 ns per candidate
-#: and the pair loop ~11 ns per candidate pair (each timed alone, one thread).
+#: and the pair loop ~11 ns per candidate pair (each timed alone, one thread; measured
+#: before the per-contact energy booking made the pair loop faster: 3 and 5 gave about the
+#: same two-thread speed at N = 600 after it, 42-44 M particle-steps/s).
 WALL_CANDIDATE_COST = 3.0
 #: Padding rows (of 3 float64) after each thread's body-force buffer, 144 bytes: adjacent
 #: buffers shared a cache line that bounced between the cores at every wall contact.
