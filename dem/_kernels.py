@@ -7,14 +7,14 @@ Array layouts (internal, N discs, P candidate pairs, W disc-feature candidates)
 -----------------------------------------------------------------------------
 * ``PS (N, 8)``: x, y, vx, vy, omega, r, theta, 1/m   (1/m = 0 for fixed discs)
 * ``FA (N, 8)``: force x, y, torque (accumulators; the other five columns pad a row to one
-  64-byte cache line: rows of 4 columns made the pair loop ~5% slower)
+  64-byte cache line: with rows of 4 columns a step took 3-10% longer)
 * ghost buffers ``G (T, N, 8)``: FA-like forces a thread leaves for discs of later chunks,
   ``GR (T, >= 2)`` the disc range each one holds (rows padded: one cache line per thread)
 * ``invI (N,)``: 1 / moment of inertia (0 for fixed discs)
 * pair list, CSR by row i, only j > i: ``nstart (N+1)``, ``nj (P)`` int32, ``H (P, 2)``
   = tangential displacement s (m, along t = perp(n)), reference overlap delta0 (m);
-  ``HE (P, 3)`` = the energy terms of the last step still pending (:data:`PENDING`): its
-  normal and tangential dashpot forces and tangential spring force (N/m)
+  ``HE (P, 3)`` = the energy terms of the last step still pending (PENDING, below): its normal
+  and tangential dashpot forces and tangential spring force (N/m)
 * wall candidates, CSR by disc: ``ws (N+1)``, ``WI (W, 12)`` int64 = kind (1 edge,
   2 corner), body, feature, four adjacent-feature slots of the same disc (-1 if none), then
   the feature's vertex indices i0, i1, i2 and has_prev, has_next (:func:`feature_vertices`,
@@ -142,7 +142,7 @@ def contact_law(delta_el, vn, vt, s_old, kn, ks, eta_n, eta_s, mu, fric_elastic,
 def _pair_lag_velocities(dx, dy, vrx, vry, r, w, rj, wj):
     """Normal relative velocity and tangential relative velocity at the torque arms of a
     disc pair (centre offset dx, dy = x_i - x_j), the velocities the energy terms of a
-    contact's previous forces are taken with (:data:`PENDING`)."""
+    contact's previous forces are taken with (module docstring, PENDING)."""
     d = np.sqrt(_dist2(dx, dy))
     delta = r + rj - d
     if d > 0.0:
@@ -363,8 +363,9 @@ def _walls_impl(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW
             fn, fdn, ft, fdt, s_new, dfric = contact_law(delta - d0, vn, vt, s, LAW[ct, 0], LAW[ct, 1], LAW[ct, 2],
                                                          LAW[ct, 3], LAW[ct, 4], fric_el, dash_off, limit, dt)
             WH[q, 0] = s_new
-            # energy (see PENDING): this step's dashpot and tangential-spring forces at the
-            # velocities of the step's start, the previous step's forces at the same velocities
+            # energy (PENDING in the module docstring): this step's dashpot and tangential-spring
+            # forces at the velocities of the step's start, and the previous step's forces at
+            # the same velocities
             fsp = ft - fdt
             pv += (fdn + WH[q, 9]) * vn + (fdt + WH[q, 10]) * vta
             pt += (fsp + WH[q, 11]) * vta
@@ -542,8 +543,9 @@ def _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart
             ncont += 1
             armi = r - 0.5 * delta
             armj = rj - 0.5 * delta
-            # energy (see PENDING): this step's dashpot and tangential-spring forces at the
-            # velocities of the step's start, the previous step's forces at the same velocities
+            # energy (PENDING in the module docstring): this step's dashpot and tangential-spring
+            # forces at the velocities of the step's start, and the previous step's forces at
+            # the same velocities
             vta = vtl - (armi * w + armj * wj)
             fsp = ft - fdt
             pv += (fdn + HE[p3]) * vn + (fdt + HE[p3 + _U1]) * vta
@@ -879,7 +881,8 @@ def force_pass(dt, PS, FA, nstart, nj, H, HE, ws, WI, WH, BP, BV, BI, VW, BF, G,
 
 @njit(cache=True, error_model="numpy", fastmath=FASTMATH)
 def close_pending(dt, PS, nstart, nj, HE, ws, WI, WH, BP, BV, BI, VW, FLG, ACC):
-    """Book the energy terms still pending (:data:`PENDING`) with the current velocities and clear them.
+    """Book the energy terms still pending (PENDING in the module docstring) with the current
+    velocities and clear them.
 
     Exactly what the next step would add first, so runs split into kernel calls book the
     same energy as one call; the lists and the saved state then carry nothing pending.

@@ -452,16 +452,17 @@ class Simulation:
         args = (nsteps, self.dt, gx, gy, self.skin, self._vmax2, self.PS, self.FA, self.invI, self.XR, self.nstart,
                 self.nj, self.H, self.HE, self.ws, self.wd, self.WI, self.WH, self.BP, self.BV, self.BI, self.BM,
                 self.VL, self.VW, self.VR, self.BF, self.BFS, self.G, self.LAW, self.FLG, self.ACC)
-        status = 3
+        ran = False
         if self.threads > 1:
             nd, status = K.run_parallel(*args, self.chunks, self.fuse, self.GR, self.rendezvous_spins)
-            if status == 3:
+            ran = status != 3
+            if not ran:
                 # the threads did not all start (nothing was changed): these steps on one thread
                 log.warning("the %d numba threads did not start together; running these steps on one thread",
                             self.threads)
                 self.ACC[0, 5] = self.ACC[:, 5].max()
                 self.ACC[1:, 3:7] = 0.0
-        if status == 3:
+        if not ran:
             nd, status = K.run_serial(*args)
         # the energy terms the next step would book first (see dem._kernels, PENDING)
         K.close_pending(self.dt, self.PS, self.nstart, self.nj, self.HE, self.ws, self.WI, self.WH, self.BP, self.BV,
