@@ -300,8 +300,7 @@ class Simulation:
         # empty "old" lists for the first build
         self.nstart = np.zeros(n + 1, np.int64)
         self.nj = np.zeros(0, np.int32)
-        self.H = np.zeros((0, 2))
-        self.HE = np.zeros((0, K.NHE))
+        self.H = np.zeros((0, K.NH))
         self.ws = np.zeros(n + 1, np.int64)
         self.wd = np.zeros(0, np.int64)
         self.WI = np.zeros((0, K.NWI), np.int64)
@@ -328,8 +327,6 @@ class Simulation:
         self.ws, self.WI, self.WH = K.build_walls(self.PS, ordr, self.skin, self.BI, self.VW, self.ws, self.WI,
                                                   self.WH)
         self.wd = K.wall_discs(self.ws)
-        # nothing is pending between kernel calls (K.close_pending), so the new lists start clear
-        self.HE = np.zeros((self.nj.shape[0], K.NHE))
         if first:
             self._import_contacts(self._state.contacts)
         self.XR = np.ascontiguousarray(self.PS[:, 0:2])
@@ -450,7 +447,7 @@ class Simulation:
 
     def _kernel(self, nsteps, gx, gy):
         args = (nsteps, self.dt, gx, gy, self.skin, self._vmax2, self.PS, self.FA, self.invI, self.XR, self.nstart,
-                self.nj, self.H, self.HE, self.ws, self.wd, self.WI, self.WH, self.BP, self.BV, self.BI, self.BM,
+                self.nj, self.H, self.ws, self.wd, self.WI, self.WH, self.BP, self.BV, self.BI, self.BM,
                 self.VL, self.VW, self.VR, self.BF, self.BFS, self.G, self.LAW, self.FLG, self.ACC)
         ran = False
         if self.threads > 1:
@@ -465,7 +462,7 @@ class Simulation:
         if not ran:
             nd, status = K.run_serial(*args)
         # the energy terms the next step would book first (see dem._kernels, PENDING)
-        K.close_pending(self.dt, self.PS, self.nstart, self.nj, self.HE, self.ws, self.WI, self.WH, self.BP, self.BV,
+        K.close_pending(self.dt, self.PS, self.nstart, self.nj, self.H, self.ws, self.WI, self.WH, self.BP, self.BV,
                         self.BI, self.VW, self.FLG, self.ACC)
         return nd, status
 

@@ -65,7 +65,7 @@ def _run_both(sim, law, rotate_history=0.0, seed=0):
     ACC = np.zeros((1, K.NACC))
     G = np.zeros((1, 1, K.NFA))
     flags = law.flags()
-    K.force_pass(dt, PS, FA, sim.nstart, sim.nj, H, np.zeros_like(sim.HE), sim.ws, sim.WI, WH, sim.BP, sim.BV,
+    K.force_pass(dt, PS, FA, sim.nstart, sim.nj, H, sim.ws, sim.WI, WH, sim.BP, sim.BV,
                  sim.BI, sim.VW, BF, G, law.table(), flags, ACC)
     # reference on the same candidates
     n = PS.shape[0]
@@ -145,7 +145,7 @@ def test_zero_overlap_and_delta0_exerts_no_force():
     sim = Simulation(State(d, contacts=c), LAW, gravity=(0.0, 0.0), dt=1e-8)
     FA = np.zeros_like(sim.FA)
     BF = np.zeros((1, 0, K.NBF))
-    K.force_pass(1e-8, sim.PS.copy(), FA, sim.nstart, sim.nj, sim.H.copy(), sim.HE.copy(), sim.ws, sim.WI,
+    K.force_pass(1e-8, sim.PS.copy(), FA, sim.nstart, sim.nj, sim.H.copy(), sim.ws, sim.WI,
                  sim.WH.copy(), sim.BP, sim.BV, sim.BI, sim.VW, BF, np.zeros((1, 1, K.NFA)), LAW.table(), LAW.flags(),
                  np.zeros((1, K.NACC)))
     # exactly touching pair (0, 1) and the delta0 pair (0, 2) are force-free: without delta0
