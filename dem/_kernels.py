@@ -160,7 +160,9 @@ def _pair_lag_velocities(dx, dy, vrx, vry, r, w, rj, wj):
 
 @njit(inline="always", fastmath=FASTMATH)
 def _book_pending(pv, pt, H, p3, dx, dy, vrx, vry, r, w, rj, wj):
-    """Add a pair's pending energy terms (flat H at p3) to the power sums (pv, pt) and clear them."""
+    """Add a pair's pending energy terms (flat H at p3) to the power sums (pv, pt) and clear
+    them. Callers test first that there are any: with the test inside this helper the pair
+    loop ran ~12% slower (``python -m dem.bench``, N = 2,500: 28.5 against 32.5 M)."""
     vn, vta = _pair_lag_velocities(dx, dy, vrx, vry, r, w, rj, wj)
     pv += H[p3] * vn + H[p3 + np.uint64(1)] * vta
     pt += H[p3 + np.uint64(2)] * vta
@@ -171,15 +173,28 @@ def _book_pending(pv, pt, H, p3, dx, dy, vrx, vry, r, w, rj, wj):
 
 
 @njit(cache=True, inline="always")
-def _wall_lag_velocities(vx, vy, w, r, delta, nx, ny, cx, cy, bx, by, bvx, bvy, bw, arm_c):
-    """Like :func:`_pair_lag_velocities` for a disc against a body feature touched at
-    (cx, cy): returns (vn, vt of the contact point's linear motion, vta at the torque arm)."""
+def _wall_velocities(vx, vy, w, arm, nx, ny, cx, cy, bx, by, bvx, bvy, bw):
+    """Relative velocities of a disc against a body feature touched at (cx, cy), with
+    the tangential force's lever arm ``arm``: returns (vn, vt of the contact point's linear
+    motion, vta = vt at the lever arm)."""
     vrx = vx - (bvx - bw * (cy - by))
     vry = vy - (bvy + bw * (cx - bx))
     vn = vrx * nx + vry * ny
     vtl = -vrx * ny + vry * nx
-    arm = r - 0.5 * delta if arm_c != 0 else r
     return vn, vtl, vtl - arm * w
+
+
+@njit(cache=True, inline="always")
+def _book_wall_pending(pv, pt, WH, q, vx, vy, w, arm, nx, ny, cx, cy, bx, by, bvx, bvy, bw):
+    """Like :func:`_book_pending` for disc-wall candidate q (WH[q, 9:12])."""
+    if WH[q, 9] != 0.0 or WH[q, 10] != 0.0 or WH[q, 11] != 0.0:
+        vn, vtl, vta = _wall_velocities(vx, vy, w, arm, nx, ny, cx, cy, bx, by, bvx, bvy, bw)
+        pv += WH[q, 9] * vn + WH[q, 10] * vta
+        pt += WH[q, 11] * vta
+        WH[q, 9] = 0.0
+        WH[q, 10] = 0.0
+        WH[q, 11] = 0.0
+    return pv, pt
 
 
 # --------------------------------------------------------------------------------------
@@ -340,6 +355,7 @@ def _walls_impl(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW
             d0 = WH[q, 1]
             bx = BP[b, 0]
             by = BP[b, 1]
+            arm = r - 0.5 * delta if arm_c != 0 else r
             if not touching or delta <= d0:
                 if s != 0.0:
                     dfr += 0.5 * LAW[ct, 1] * s * s
@@ -348,18 +364,11 @@ def _walls_impl(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW
                 if dpos < d0:
                     WH[q, 1] = dpos
                 WH[q, 2] = 0.0
-                if WH[q, 9] != 0.0 or WH[q, 10] != 0.0 or WH[q, 11] != 0.0:
-                    vn, vtl, vta = _wall_lag_velocities(vx, vy, w, r, delta, nx, ny, cx, cy, bx, by, BV[b, 0],
-                                                        BV[b, 1], BV[b, 2], arm_c)
-                    pv += WH[q, 9] * vn + WH[q, 10] * vta
-                    pt += WH[q, 11] * vta
-                    WH[q, 9] = 0.0
-                    WH[q, 10] = 0.0
-                    WH[q, 11] = 0.0
+                pv, pt = _book_wall_pending(pv, pt, WH, q, vx, vy, w, arm, nx, ny, cx, cy, bx, by, BV[b, 0],
+                                            BV[b, 1], BV[b, 2])
                 continue
             WH[q, 2] = 1.0
-            vn, vtl, vta = _wall_lag_velocities(vx, vy, w, r, delta, nx, ny, cx, cy, bx, by, BV[b, 0], BV[b, 1],
-                                                BV[b, 2], arm_c)
+            vn, vtl, vta = _wall_velocities(vx, vy, w, arm, nx, ny, cx, cy, bx, by, BV[b, 0], BV[b, 1], BV[b, 2])
             vt = vtl - r * w
             fn, fdn, ft, fdt, s_new, dfric = contact_law(delta - d0, vn, vt, s, LAW[ct, 0], LAW[ct, 1], LAW[ct, 2],
                                                          LAW[ct, 3], LAW[ct, 4], fric_el, dash_off, limit, dt)
@@ -373,7 +382,6 @@ def _walls_impl(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW
             WH[q, 9] = fdn
             WH[q, 10] = fdt
             WH[q, 11] = fsp
-            arm = r - 0.5 * delta if arm_c != 0 else r
             fx = fn * nx - ft * ny
             fy = fn * ny + ft * nx
             fxi += fx
@@ -785,7 +793,7 @@ def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, 
     nb = BF.shape[1]
     for step in range(nsteps):
         for b in range(nb):
-            for k in range(3):
+            for k in range(NBF):
                 BF[t, b, k] = 0.0
         for k in range(3, 7):
             ACC[t, k] = 0.0
@@ -887,36 +895,28 @@ def close_pending(dt, PS, nstart, nj, H, ws, WI, WH, BP, BV, BI, VW, FLG, ACC):
     Exactly what the next step would add first, so runs split into kernel calls book the
     same energy as one call; the lists and the saved state then carry nothing pending.
     """
+    Hf = H.reshape(H.size)
     pv = 0.0
     pt = 0.0
     arm_c = FLG[3]
     for i in range(PS.shape[0]):
         for p in range(nstart[i], nstart[i + 1]):
-            if H[p, 2] != 0.0 or H[p, 3] != 0.0 or H[p, 4] != 0.0:
-                j = nj[p]
-                vn, vta = _pair_lag_velocities(PS[i, 0] - PS[j, 0], PS[i, 1] - PS[j, 1], PS[i, 2] - PS[j, 2],
-                                               PS[i, 3] - PS[j, 3], PS[i, 5], PS[i, 4], PS[j, 5], PS[j, 4])
-                pv += H[p, 2] * vn + H[p, 3] * vta
-                pt += H[p, 4] * vta
-                H[p, 2] = 0.0
-                H[p, 3] = 0.0
-                H[p, 4] = 0.0
+            j = nj[p]
+            p3 = np.uint64(p * NH + 2)
+            if Hf[p3] != 0.0 or Hf[p3 + np.uint64(1)] != 0.0 or Hf[p3 + np.uint64(2)] != 0.0:
+                pv, pt = _book_pending(pv, pt, Hf, p3, PS[i, 0] - PS[j, 0], PS[i, 1] - PS[j, 1], PS[i, 2] - PS[j, 2],
+                                       PS[i, 3] - PS[j, 3], PS[i, 5], PS[i, 4], PS[j, 5], PS[j, 4])
         for q in range(ws[i], ws[i + 1]):
-            if WH[q, 9] != 0.0 or WH[q, 10] != 0.0 or WH[q, 11] != 0.0:
-                b = WI[q, 1]
-                i0 = WI[q, 7]
-                i1 = WI[q, 8]
-                i2 = WI[q, 9]
-                touching, delta, nx, ny, cx, cy = wall_geometry(WI[q, 0], PS[i, 0], PS[i, 1], PS[i, 5], VW[i0, 0],
-                                                                VW[i0, 1], VW[i1, 0], VW[i1, 1], VW[i2, 0],
-                                                                VW[i2, 1], WI[q, 10], WI[q, 11])
-                vn, vtl, vta = _wall_lag_velocities(PS[i, 2], PS[i, 3], PS[i, 4], PS[i, 5], delta, nx, ny, cx, cy,
-                                                    BP[b, 0], BP[b, 1], BV[b, 0], BV[b, 1], BV[b, 2], arm_c)
-                pv += WH[q, 9] * vn + WH[q, 10] * vta
-                pt += WH[q, 11] * vta
-                WH[q, 9] = 0.0
-                WH[q, 10] = 0.0
-                WH[q, 11] = 0.0
+            b = WI[q, 1]
+            i0 = WI[q, 7]
+            i1 = WI[q, 8]
+            i2 = WI[q, 9]
+            touching, delta, nx, ny, cx, cy = wall_geometry(WI[q, 0], PS[i, 0], PS[i, 1], PS[i, 5], VW[i0, 0],
+                                                            VW[i0, 1], VW[i1, 0], VW[i1, 1], VW[i2, 0], VW[i2, 1],
+                                                            WI[q, 10], WI[q, 11])
+            arm = PS[i, 5] - 0.5 * delta if arm_c != 0 else PS[i, 5]
+            pv, pt = _book_wall_pending(pv, pt, WH, q, PS[i, 2], PS[i, 3], PS[i, 4], arm, nx, ny, cx, cy, BP[b, 0],
+                                        BP[b, 1], BV[b, 0], BV[b, 1], BV[b, 2])
     ACC[0, 1] -= 0.5 * dt * pv
     ACC[0, 7] -= 0.5 * dt * pt
 

@@ -65,8 +65,8 @@ def _run_both(sim, law, rotate_history=0.0, seed=0):
     ACC = np.zeros((1, K.NACC))
     G = np.zeros((1, 1, K.NFA))
     flags = law.flags()
-    K.force_pass(dt, PS, FA, sim.nstart, sim.nj, H, sim.ws, sim.WI, WH, sim.BP, sim.BV,
-                 sim.BI, sim.VW, BF, G, law.table(), flags, ACC)
+    K.force_pass(dt, PS, FA, sim.nstart, sim.nj, H, sim.ws, sim.WI, WH, sim.BP, sim.BV, sim.BI, sim.VW, BF, G,
+                 law.table(), flags, ACC)
     # reference on the same candidates
     n = PS.shape[0]
     rows = np.repeat(np.arange(n), np.diff(sim.nstart))
@@ -145,9 +145,8 @@ def test_zero_overlap_and_delta0_exerts_no_force():
     sim = Simulation(State(d, contacts=c), LAW, gravity=(0.0, 0.0), dt=1e-8)
     FA = np.zeros_like(sim.FA)
     BF = np.zeros((1, 0, K.NBF))
-    K.force_pass(1e-8, sim.PS.copy(), FA, sim.nstart, sim.nj, sim.H.copy(), sim.ws, sim.WI,
-                 sim.WH.copy(), sim.BP, sim.BV, sim.BI, sim.VW, BF, np.zeros((1, 1, K.NFA)), LAW.table(), LAW.flags(),
-                 np.zeros((1, K.NACC)))
+    K.force_pass(1e-8, sim.PS.copy(), FA, sim.nstart, sim.nj, sim.H.copy(), sim.ws, sim.WI, sim.WH.copy(), sim.BP,
+                 sim.BV, sim.BI, sim.VW, BF, np.zeros((1, 1, K.NFA)), LAW.table(), LAW.flags(), np.zeros((1, K.NACC)))
     # exactly touching pair (0, 1) and the delta0 pair (0, 2) are force-free: without delta0
     # the 0.2 mm overlap would push with kn * delta = 1.8e6 N/m; rounding leaves < 1e-6 N/m
     assert np.abs(FA).max() < 1e-6
