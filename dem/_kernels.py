@@ -25,8 +25,10 @@ Array layouts (internal, N discs, P candidate pairs, W disc-feature candidates)
 * bodies (nb): ``BP (nb, 3)`` pose x, y, angle; ``BV (nb, 3)`` vx, vy, omega;
   ``BI (nb, 8)`` int64 = motion (0 fixed, 1 prescribed, 2 free), contact type, closed,
   vertex start, vertex count, dof x, dof y, dof rot; ``BM (nb, 7)`` = 1/m, 1/I, m, applied
-  fx, fy, torque, gravity flag; ``VL (V, 2)`` body-frame vertices, ``VW (V, 2)`` world
-  vertices, ``VR (V, 2)`` world vertices at the last rebuild
+  fx, fy, torque, gravity flag; ``VL (V, 2)`` body-frame vertices, ``VW (V, NVW = 5)`` world
+  vertices x, y and the frame of the edge that starts at each: unit direction ux, uy and
+  length (zeros where no edge starts; :func:`update_world_vertices`), ``VR`` the world
+  vertices at the last rebuild (same layout)
 * body force buffers ``BF (T, nb [+ pad], 3)``: contact force x, y, torque about the body
   origin, per thread
 * law ``LAW (3, 5)`` = kn, ks, eta_n, eta_s, mu per contact type; ``FLG (4,)`` int64 =
@@ -80,6 +82,8 @@ NH = 5
 #: columns of the disc-wall candidate array WI and of the history/scratch array WH
 NWI = 12
 NWH = 12
+#: columns of the world vertices VW: x, y, then the frame of the edge starting there (ux, uy, length)
+NVW = 5
 #: LLVM fast-math flags of the pair kernel: fused multiply-add ("contract", ~1.25x; results
 #: change at round-off, ~1e-16 relative per operation) and signed-zero freedom ("nsz").
 #: Never "nnan"/"ninf": blow-up detection relies on NaN comparing false.
@@ -226,31 +230,45 @@ def feature_vertices(kind, f, v0, m, closed):
     return i0, v0 + f, i2, hp, hn
 
 
-@njit(cache=True)
-def wall_geometry(kind, px, py, r, x0, y0, x1, y1, x2, y2, hp, hn):
+@njit(cache=True, inline="always")
+def wall_geometry(kind, px, py, r, x0, y0, u0x, u0y, l0, x1, y1, u1x, u1y, hp, hn):
     """Geometry of a disc (centre px, py, radius r) against one body feature.
 
-    Edge (kind 1) from (x0, y0) to (x1, y1); corner (kind 2) at (x1, y1) between the
-    edges from (x0, y0) and to (x2, y2) (if ``hp`` / ``hn``).
+    Edge (kind 1): from (x0, y0) along the unit direction (u0x, u0y), length l0. Corner
+    (kind 2): at (x1, y1), between the edge that ends there (from (x0, y0), frame u0, l0;
+    if ``hp``) and the edge that starts there (direction u1; if ``hn``). The frames are
+    the columns 2:5 of VW (:func:`update_world_vertices`).
 
     Returns (touching, delta, nx, ny, cx, cy): the feature owns a contact when the disc
     projects strictly inside the edge, or beyond both edges adjacent to the corner, and
     overlaps it; delta is r minus the distance to the closest point (cx, cy); n points
-    from that point to the centre.
+    from that point to the centre. An edge and its end corners decide ownership with the
+    same projection, so exactly one of them owns a contact at the joint.
+
+    Inside an edge the distance is the centre's offset across it: no square root and no
+    division, ~35% of the wall loop's time (34 against 22 ns per candidate, 2,500 discs).
     """
     if kind == 1:
-        t = _proj(px, py, x0, y0, x1, y1)
-        inside = (t > 0.0) and (t < 1.0)
-        tc = min(max(t, 0.0), 1.0)
-        cx = x0 + tc * (x1 - x0)
-        cy = y0 + tc * (y1 - y0)
+        rx = px - x0
+        ry = py - y0
+        t = rx * u0x + ry * u0y
+        if t > 0.0 and t < l0:
+            off = ry * u0x - rx * u0y
+            d = abs(off)
+            sg = 1.0 if off >= 0.0 else -1.0
+            delta = r - d
+            return delta > 0.0 and d > 0.0, delta, -u0y * sg, u0x * sg, x0 + t * u0x, y0 + t * u0y
+        tc = min(max(t, 0.0), l0)
+        cx = x0 + tc * u0x
+        cy = y0 + tc * u0y
+        inside = False
     else:
         cx = x1
         cy = y1
         inside = True
-        if hp != 0 and _proj(px, py, x0, y0, x1, y1) < 1.0:
+        if hp != 0 and not (l0 > 0.0 and (px - x0) * u0x + (py - y0) * u0y >= l0):
             inside = False
-        if hn != 0 and _proj(px, py, x1, y1, x2, y2) > 0.0:
+        if hn != 0 and (px - x1) * u1x + (py - y1) * u1y > 0.0:
             inside = False
     dx = px - cx
     dy = py - cy
@@ -319,9 +337,9 @@ def _walls_impl(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW
         for q in range(q0, q1):
             i0 = WI[q, 7]
             i1 = WI[q, 8]
-            i2 = WI[q, 9]
-            touching, delta, nx, ny, cx, cy = wall_geometry(WI[q, 0], px, py, r, VW[i0, 0], VW[i0, 1], VW[i1, 0],
-                                                            VW[i1, 1], VW[i2, 0], VW[i2, 1], WI[q, 10], WI[q, 11])
+            touching, delta, nx, ny, cx, cy = wall_geometry(WI[q, 0], px, py, r, VW[i0, 0], VW[i0, 1], VW[i0, 2],
+                                                            VW[i0, 3], VW[i0, 4], VW[i1, 0], VW[i1, 1], VW[i1, 2],
+                                                            VW[i1, 3], WI[q, 10], WI[q, 11])
             WH[q, 3] = 1.0 if touching else 0.0
             WH[q, 4] = delta
             WH[q, 5] = nx
@@ -673,14 +691,29 @@ def _integrate_rows(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC):
 
 @njit(cache=True)
 def update_world_vertices(BP, BI, VL, VW):
-    """World vertices of every body from its pose."""
+    """World vertices of every body from its pose, and the frame of each edge (VW[:, 2:5])."""
     for b in range(BP.shape[0]):
         c = np.cos(BP[b, 2])
         s = np.sin(BP[b, 2])
         v0 = BI[b, 3]
-        for k in range(v0, v0 + BI[b, 4]):
+        m = BI[b, 4]
+        for k in range(v0, v0 + m):
             VW[k, 0] = BP[b, 0] + c * VL[k, 0] - s * VL[k, 1]
             VW[k, 1] = BP[b, 1] + s * VL[k, 0] + c * VL[k, 1]
+        for f in range(m):
+            k = v0 + f
+            VW[k, 2] = 0.0
+            VW[k, 3] = 0.0
+            VW[k, 4] = 0.0
+            if f < m - 1 or BI[b, 2] != 0:
+                e = v0 + (f + 1) % m
+                ex = VW[e, 0] - VW[k, 0]
+                ey = VW[e, 1] - VW[k, 1]
+                L = np.sqrt(ex * ex + ey * ey)
+                if L > 0.0:
+                    VW[k, 2] = ex / L
+                    VW[k, 3] = ey / L
+                    VW[k, 4] = L
 
 
 @njit(cache=True, error_model="numpy")
@@ -910,10 +943,9 @@ def close_pending(dt, PS, nstart, nj, H, ws, WI, WH, BP, BV, BI, VW, FLG, ACC):
             b = WI[q, 1]
             i0 = WI[q, 7]
             i1 = WI[q, 8]
-            i2 = WI[q, 9]
             touching, delta, nx, ny, cx, cy = wall_geometry(WI[q, 0], PS[i, 0], PS[i, 1], PS[i, 5], VW[i0, 0],
-                                                            VW[i0, 1], VW[i1, 0], VW[i1, 1], VW[i2, 0], VW[i2, 1],
-                                                            WI[q, 10], WI[q, 11])
+                                                            VW[i0, 1], VW[i0, 2], VW[i0, 3], VW[i0, 4], VW[i1, 0],
+                                                            VW[i1, 1], VW[i1, 2], VW[i1, 3], WI[q, 10], WI[q, 11])
             arm = PS[i, 5] - 0.5 * delta if arm_c != 0 else PS[i, 5]
             pv, pt = _book_wall_pending(pv, pt, WH, q, PS[i, 2], PS[i, 3], PS[i, 4], arm, nx, ny, cx, cy, BP[b, 0],
                                         BP[b, 1], BV[b, 0], BV[b, 1], BV[b, 2])
@@ -1187,8 +1219,8 @@ def energy_terms(gx, gy, PS, invI, nstart, nj, H, ws, WI, WH, BP, BV, BI, BM, VW
             ct = BI[b, 1]
             i0, i1, i2, hp, hn = feature_vertices(WI[q, 0], WI[q, 2], BI[b, 3], BI[b, 4], BI[b, 2])
             touching, delta, nx, ny, cx, cy = wall_geometry(WI[q, 0], PS[i, 0], PS[i, 1], PS[i, 5], VW[i0, 0],
-                                                            VW[i0, 1], VW[i1, 0], VW[i1, 1], VW[i2, 0], VW[i2, 1],
-                                                            hp, hn)
+                                                            VW[i0, 1], VW[i0, 2], VW[i0, 3], VW[i0, 4], VW[i1, 0],
+                                                            VW[i1, 1], VW[i1, 2], VW[i1, 3], hp, hn)
             el = delta - WH[q, 1]
             if touching and el > 0.0:
                 out[2] += 0.5 * LAW[ct, 0] * el * el
@@ -1255,7 +1287,8 @@ def contact_list(PS, nstart, nj, H, ws, WI, WH, BP, BV, BI, VW, LAW, FLG):
                 b = WI[q, 1]
                 i0, i1, i2, hp, hn = feature_vertices(WI[q, 0], WI[q, 2], BI[b, 3], BI[b, 4], BI[b, 2])
                 touching, delta, nx, ny, cx, cy = wall_geometry(WI[q, 0], px, py, r, VW[i0, 0], VW[i0, 1],
-                                                                VW[i1, 0], VW[i1, 1], VW[i2, 0], VW[i2, 1], hp, hn)
+                                                                VW[i0, 2], VW[i0, 3], VW[i0, 4], VW[i1, 0],
+                                                                VW[i1, 1], VW[i1, 2], VW[i1, 3], hp, hn)
                 if not touching or delta <= WH[q, 1]:
                     continue
                 if sweep == 1:

@@ -285,7 +285,7 @@ class Simulation:
             else:
                 self.BM[k] = (0.0, 0.0, b.mass, b.force[0], b.force[1], b.torque, 0.0)
             v0 += m
-        self.VW = np.zeros((nv, 2))
+        self.VW = np.zeros((nv, K.NVW))
         K.update_world_vertices(self.BP, self.BI, self.VL, self.VW)
         self.VR = self.VW.copy()
         # padded per thread: threads writing their own body forces must not share cache lines
@@ -571,7 +571,7 @@ class Simulation:
         """Edges of a body at its current pose, ndarray of shape (E, 2, 2): start and end points, m."""
         k = self.body_index(body)
         v0, m = int(self.BI[k, 3]), int(self.BI[k, 4])
-        w = self.VW[v0:v0 + m]
+        w = self.VW[v0:v0 + m, 0:2]
         ne = m if self.BI[k, 2] else m - 1
         idx = np.arange(ne)
         return np.stack([w[idx], w[(idx + 1) % m]], axis=1)

@@ -80,7 +80,7 @@ def _run_both(sim, law, rotate_history=0.0, seed=0):
     bodies = []
     for b in range(len(sim.BP)):
         v0, m = sim.BI[b, 3], sim.BI[b, 4]
-        bodies.append(dict(verts=sim.VW[v0:v0 + m], closed=bool(sim.BI[b, 2]), pos=sim.BP[b, :2],
+        bodies.append(dict(verts=sim.VW[v0:v0 + m, 0:2], closed=bool(sim.BI[b, 2]), pos=sim.BP[b, :2],
                            vel=sim.BV[b, :2], omega=sim.BV[b, 2], ctype=int(sim.BI[b, 1])))
     wall_hist = {}
     for i in range(n):
