@@ -226,3 +226,45 @@ def test_threads_that_cannot_meet_fall_back_to_one_thread(monkeypatch, caplog):
     # the same steps as the one-thread run (the cell order and lists are the same)
     np.testing.assert_array_equal(sim.positions(), serial.positions())
     assert sim.energy()["viscous"] == pytest.approx(serial.energy()["viscous"], rel=1e-12)
+
+
+def test_each_point_outside_a_polygon_is_owned_by_one_feature_at_its_true_distance():
+    """Wall geometry against brute force: outside a convex outline, exactly one edge or corner
+    owns a touching disc, with delta = r - (distance to the outline) and n pointing from the
+    closest point to the centre."""
+    verts = np.array([[0.0, 0.0], [0.05, 0.004], [0.06, 0.04], [0.02, 0.055], [-0.01, 0.03]])  # CCW
+    m = len(verts)
+    BP = np.array([[0.003, -0.002, 0.4]])  # the pose moves and turns the outline
+    BI = np.array([[0, 0, 1, 0, m, 0, 0, 0]], np.int64)
+    VW = np.zeros((m, K.NVW))
+    K.update_world_vertices(BP, BI, verts.copy(), VW)
+    w = VW[:, :2]
+    rng = np.random.default_rng(3)
+    r = 0.0045
+    pts = rng.uniform(w.min(0) - r, w.max(0) + r, (20000, 2))
+    a, b = w, np.roll(w, -1, axis=0)
+    e = b - a
+    t = np.clip(np.einsum("pkd,kd->pk", pts[:, None, :] - a, e) / np.einsum("kd,kd->k", e, e), 0.0, 1.0)
+    closest = a + t[..., None] * e
+    dist = np.linalg.norm(pts[:, None, :] - closest, axis=2)
+    k = dist.argmin(1)
+    rel = pts[:, None, :] - a
+    outside = (e[:, 0] * rel[..., 1] - e[:, 1] * rel[..., 0] < 0).any(1)
+    near = outside & (dist.min(1) < r) & (dist.min(1) > 1e-6)
+    assert near.sum() > 2000
+    for p, kk in zip(pts[near], k[near]):
+        owners = []
+        for kind in (1, 2):
+            for f in range(m):
+                i0, i1, _, hp, hn = K.feature_vertices(kind, f, 0, m, 1)
+                touching, delta, nx, ny, cx, cy = K.wall_geometry(kind, p[0], p[1], r, *VW[i0, :5], *VW[i1, :4], hp,
+                                                                  hn)
+                if touching:
+                    owners.append((delta, nx, ny, cx, cy))
+        assert len(owners) == 1
+        delta, nx, ny, cx, cy = owners[0]
+        c = a[kk] + np.clip(np.dot(p - a[kk], e[kk]) / np.dot(e[kk], e[kk]), 0.0, 1.0) * e[kk]
+        d = np.linalg.norm(p - c)
+        assert delta == pytest.approx(r - d, abs=1e-15)
+        assert (cx, cy) == pytest.approx(tuple(c), abs=1e-15)
+        assert (nx, ny) == pytest.approx(tuple((p - c) / d), abs=1e-9)
