@@ -36,7 +36,9 @@ MIN_DISCS_PER_THREAD = 200
 #: of two threads: on the 563-rod default specimen the wall loop took ~37 ns per candidate
 #: and the pair loop ~11 ns per candidate pair (each timed alone, one thread; measured
 #: before the per-contact energy booking made the pair loop faster: 3 and 5 gave about the
-#: same two-thread speed at N = 600 after it, 42-44 M particle-steps/s).
+#: same two-thread speed at N = 600 after it, 42-44 M particle-steps/s). With the edge
+#: frames of Dec 2026 the wall loop takes ~22 ns per candidate; 2 and 3 gave the same
+#: speed within this machine's run-to-run spread (43-45 M at N = 600).
 WALL_CANDIDATE_COST = 3.0
 #: Padding rows (of 3 float64) after each thread's body-force buffer, 144 bytes: adjacent
 #: buffers shared a cache line that bounced between the cores at every wall contact.
