@@ -645,10 +645,20 @@ def _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart
 
 @njit(cache=True, error_model="numpy")
 def _integrate_rows(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC):
-    """Symplectic Euler of discs lo:hi after adding the ghost forces other threads left for them."""
+    """Symplectic Euler of discs lo:hi after adding the ghost forces other threads left for them.
+
+    The lines of these discs were written by other cores during the step: a first pass
+    requests them all (BOUNDARY LINES in :func:`_thread_steps`), so they arrive together."""
     T = GR.shape[0]
+    NG = G.shape[1]
     md2 = ACC[tid, 5]
     sp2 = ACC[tid, 6]
+    for i in range(lo, hi):
+        _sync.prefetch_write(FA, i * NFA)
+        _sync.prefetch_write(PS, i * 8)
+        for u in range(T):
+            if GR[u, 0] <= i and i <= GR[u, 1]:
+                _sync.prefetch_write(G, (u * NG + i) * NFA)
     for i in range(lo, hi):
         for u in range(T):
             if GR[u, 0] <= i and i <= GR[u, 1]:
@@ -819,12 +829,34 @@ def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, 
     or stop from the per-thread maxima. MS and BD alternate between two slots by step
     parity, so a thread writing step n+1's values never overwrites what a slower one is
     still reading for step n.
+
+    BOUNDARY LINES: the cache lines of a chunk's halo discs move between the cores every
+    step (the thread before it writes their ghost forces and integrates half of them, the
+    owner reads their state and adds their row forces). They are prefetched at the step's
+    start, where the wall loop hides the transfer, and again before the halo integration
+    (:func:`_integrate_rows`). ``python -m dem.bench --n 600 --threads 2``, five or six
+    runs each, alternating: 42.9-44.7 M particle-steps/s without prefetches, 47.0-50.0 M
+    with those at the step's start, 46.7-51.2 M with both (in other runs of all three
+    variants, 34-39 M: the two cores of this machine are not always equally free).
     """
     T = chunks.shape[0] - 1
     lo = chunks[t]
     hi = chunks[t + 1]
     nb = BF.shape[1]
+    NG = G.shape[1]
     for step in range(nsteps):
+        # the discs at the boundaries with the neighbouring chunks were last written by the
+        # other core (BOUNDARY LINES, above): start fetching them now, the wall loop runs
+        # while they come
+        if t > 0:
+            for i in range(lo, fuse[t]):
+                _sync.prefetch_write(FA, i * NFA)
+            for i in range(lo, (lo + fuse[t]) // 2):
+                _sync.prefetch_read(PS, i * 8)
+        if t + 1 < T:
+            for i in range((hi + fuse[t + 1]) // 2, fuse[t + 1]):
+                _sync.prefetch_read(PS, i * 8)
+                _sync.prefetch_write(G, (t * NG + i) * NFA)
         for b in range(nb):
             for k in range(NBF):
                 BF[t, b, k] = 0.0
