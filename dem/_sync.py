@@ -95,8 +95,8 @@ def _make_prefetch(rw):
             a = context.make_array(signature.args[0])(context, builder, args[0])
             ptr = builder.gep(a.data, [args[1]])
             i32 = ir.IntType(32)
-            fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [ptr.type, i32, i32, i32]),
-                                                "llvm.prefetch.p0")
+            fnty = ir.FunctionType(ir.VoidType(), [ptr.type, i32, i32, i32])
+            fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.prefetch.p0")
             # rw, locality 3 (keep in all cache levels), data cache
             builder.call(fn, [ptr, ir.Constant(i32, rw), ir.Constant(i32, 3), ir.Constant(i32, 1)])
             return context.get_dummy_value()
