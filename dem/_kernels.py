@@ -844,19 +844,23 @@ def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, 
     hi = chunks[t + 1]
     nb = BF.shape[1]
     NG = G.shape[1]
+    # the halo of chunk t is shared with thread t-1 (which left most of its ghost forces):
+    # discs lo:h0 are thread t-1's to integrate, h0:fuse[t] this thread's, and so are
+    # hi:h1, the first part of the next chunk's halo (f1 its end)
+    h0 = (lo + fuse[t]) // 2 if t > 0 else lo
+    f1 = fuse[t + 1] if t + 1 < T else hi
+    h1 = (hi + f1) // 2
     for step in range(nsteps):
         # the discs at the boundaries with the neighbouring chunks were last written by the
         # other core (BOUNDARY LINES, above): start fetching them now, the wall loop runs
         # while they come
-        if t > 0:
-            for i in range(lo, fuse[t]):
-                _sync.prefetch_write(FA, i * NFA)
-            for i in range(lo, (lo + fuse[t]) // 2):
-                _sync.prefetch_read(PS, i * 8)
-        if t + 1 < T:
-            for i in range((hi + fuse[t + 1]) // 2, fuse[t + 1]):
-                _sync.prefetch_read(PS, i * 8)
-                _sync.prefetch_write(G, (t * NG + i) * NFA)
+        for i in range(lo, fuse[t]):
+            _sync.prefetch_write(FA, i * NFA)
+        for i in range(lo, h0):
+            _sync.prefetch_read(PS, i * 8)
+        for i in range(h1, f1):
+            _sync.prefetch_read(PS, i * 8)
+            _sync.prefetch_write(G, (t * NG + i) * NFA)
         for b in range(nb):
             for k in range(NBF):
                 BF[t, b, k] = 0.0
@@ -867,12 +871,9 @@ def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, 
         GR[t, 0] = hi
         GR[t, 1] = g
         _sync.barrier(SYNC, T)
-        # the halo of chunk t is shared with thread t-1 (which left most of its ghost
-        # forces): the first part of chunk t+1's halo is this thread's
-        h0 = (lo + fuse[t]) // 2 if t > 0 else lo
         _integrate_rows(h0, fuse[t], t, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC)
         if t + 1 < T:
-            _integrate_rows(hi, (hi + fuse[t + 1]) // 2, t, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC)
+            _integrate_rows(hi, h1, t, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC)
         par = step & 1
         MS[par, t, 0] = ACC[t, 5]
         MS[par, t, 1] = ACC[t, 6]
