@@ -284,6 +284,16 @@ def wall_geometry(kind, px, py, r, x0, y0, u0x, u0y, l0, x1, y1, u1x, u1y, hp, h
     return touching, delta, nx, ny, cx, cy
 
 
+@njit(cache=True, inline="always")
+def candidate_geometry(WI, VW, q, px, py, r):
+    """:func:`wall_geometry` of disc-wall candidate q (vertex indices and ownership flags
+    from WI, vertices and edge frames from VW) for a disc at (px, py) of radius r."""
+    i0 = WI[q, 7]
+    i1 = WI[q, 8]
+    return wall_geometry(WI[q, 0], px, py, r, VW[i0, 0], VW[i0, 1], VW[i0, 2], VW[i0, 3], VW[i0, 4], VW[i1, 0],
+                         VW[i1, 1], VW[i1, 2], VW[i1, 3], WI[q, 10], WI[q, 11])
+
+
 # --------------------------------------------------------------------------------------
 # Rows: wall contacts of disc i, its pairs (i, j > i), optionally its integration
 # --------------------------------------------------------------------------------------
@@ -335,11 +345,7 @@ def _walls_impl(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW
         ti = 0.0
         # pass 1: which features own a contact now; the geometry is kept for pass 3
         for q in range(q0, q1):
-            i0 = WI[q, 7]
-            i1 = WI[q, 8]
-            touching, delta, nx, ny, cx, cy = wall_geometry(WI[q, 0], px, py, r, VW[i0, 0], VW[i0, 1], VW[i0, 2],
-                                                            VW[i0, 3], VW[i0, 4], VW[i1, 0], VW[i1, 1], VW[i1, 2],
-                                                            VW[i1, 3], WI[q, 10], WI[q, 11])
+            touching, delta, nx, ny, cx, cy = candidate_geometry(WI, VW, q, px, py, r)
             WH[q, 3] = 1.0 if touching else 0.0
             WH[q, 4] = delta
             WH[q, 5] = nx
@@ -974,11 +980,7 @@ def close_pending(dt, PS, nstart, nj, H, ws, WI, WH, BP, BV, BI, VW, FLG, ACC):
                                        PS[i, 3] - PS[j, 3], PS[i, 5], PS[i, 4], PS[j, 5], PS[j, 4])
         for q in range(ws[i], ws[i + 1]):
             b = WI[q, 1]
-            i0 = WI[q, 7]
-            i1 = WI[q, 8]
-            touching, delta, nx, ny, cx, cy = wall_geometry(WI[q, 0], PS[i, 0], PS[i, 1], PS[i, 5], VW[i0, 0],
-                                                            VW[i0, 1], VW[i0, 2], VW[i0, 3], VW[i0, 4], VW[i1, 0],
-                                                            VW[i1, 1], VW[i1, 2], VW[i1, 3], WI[q, 10], WI[q, 11])
+            touching, delta, nx, ny, cx, cy = candidate_geometry(WI, VW, q, PS[i, 0], PS[i, 1], PS[i, 5])
             arm = PS[i, 5] - 0.5 * delta if arm_c != 0 else PS[i, 5]
             pv, pt = _book_wall_pending(pv, pt, WH, q, PS[i, 2], PS[i, 3], PS[i, 4], arm, nx, ny, cx, cy, BP[b, 0],
                                         BP[b, 1], BV[b, 0], BV[b, 1], BV[b, 2])
@@ -1250,10 +1252,7 @@ def energy_terms(gx, gy, PS, invI, nstart, nj, H, ws, WI, WH, BP, BV, BI, BM, VW
         for q in range(ws[i], ws[i + 1]):
             b = WI[q, 1]
             ct = BI[b, 1]
-            i0, i1, i2, hp, hn = feature_vertices(WI[q, 0], WI[q, 2], BI[b, 3], BI[b, 4], BI[b, 2])
-            touching, delta, nx, ny, cx, cy = wall_geometry(WI[q, 0], PS[i, 0], PS[i, 1], PS[i, 5], VW[i0, 0],
-                                                            VW[i0, 1], VW[i0, 2], VW[i0, 3], VW[i0, 4], VW[i1, 0],
-                                                            VW[i1, 1], VW[i1, 2], VW[i1, 3], hp, hn)
+            touching, delta, nx, ny, cx, cy = candidate_geometry(WI, VW, q, PS[i, 0], PS[i, 1], PS[i, 5])
             el = delta - WH[q, 1]
             if touching and el > 0.0:
                 out[2] += 0.5 * LAW[ct, 0] * el * el
@@ -1318,10 +1317,7 @@ def contact_list(PS, nstart, nj, H, ws, WI, WH, BP, BV, BI, VW, LAW, FLG):
                 C += 1
             for q in range(ws[i], ws[i + 1]):
                 b = WI[q, 1]
-                i0, i1, i2, hp, hn = feature_vertices(WI[q, 0], WI[q, 2], BI[b, 3], BI[b, 4], BI[b, 2])
-                touching, delta, nx, ny, cx, cy = wall_geometry(WI[q, 0], px, py, r, VW[i0, 0], VW[i0, 1],
-                                                                VW[i0, 2], VW[i0, 3], VW[i0, 4], VW[i1, 0],
-                                                                VW[i1, 1], VW[i1, 2], VW[i1, 3], hp, hn)
+                touching, delta, nx, ny, cx, cy = candidate_geometry(WI, VW, q, px, py, r)
                 if not touching or delta <= WH[q, 1]:
                     continue
                 if sweep == 1:
