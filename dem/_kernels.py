@@ -162,18 +162,16 @@ def _pair_lag_velocities(dx, dy, vrx, vry, r, w, rj, wj):
     return vn, vta
 
 
-@njit(inline="always", fastmath=FASTMATH)
-def _book_pending(pv, pt, H, p3, dx, dy, vrx, vry, r, w, rj, wj):
-    """Add a pair's pending energy terms (flat H at p3) to the power sums (pv, pt) and clear
-    them. Callers test first that there are any: with the test inside this helper the pair
-    loop ran ~12% slower (``python -m dem.bench``, N = 2,500: 28.5 against 32.5 M)."""
+@njit(cache=True, inline="always", fastmath=FASTMATH)
+def _book_pending(pv, pt, h0, h1, h2, dx, dy, vrx, vry, r, w, rj, wj):
+    """Add a pair's pending energy terms (h0, h1, h2 = H[p, 2:5]) to the power sums (pv, pt);
+    the caller clears them. Callers test first that there are any: with the test inside this
+    helper the pair loop ran ~12% slower (``python -m dem.bench``, N = 2,500: 28.5 against
+    32.5 M). Scalars only: an array argument of an inlined function leaves reference-count
+    calls in the loop, and a call, even on a path seldom taken, makes the loop keep its
+    values on the stack instead of in registers."""
     vn, vta = _pair_lag_velocities(dx, dy, vrx, vry, r, w, rj, wj)
-    pv += H[p3] * vn + H[p3 + np.uint64(1)] * vta
-    pt += H[p3 + np.uint64(2)] * vta
-    H[p3] = 0.0
-    H[p3 + np.uint64(1)] = 0.0
-    H[p3 + np.uint64(2)] = 0.0
-    return pv, pt
+    return pv + (h0 * vn + h1 * vta), pt + h2 * vta
 
 
 @njit(cache=True, inline="always")
@@ -536,9 +534,15 @@ def _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart
                     H[p2] = 0.0
                 if H[p2 + _U1] != 0.0:
                     H[p2 + _U1] = 0.0
-                if H[p3] != 0.0 or H[p3 + _U1] != 0.0 or H[p3 + _U2] != 0.0:
-                    pv, pt = _book_pending(pv, pt, H, p3, dx, dy, vx - PS[j8 + _U2], vy - PS[j8 + _U3], r, w, rj,
-                                           PS[j8 + _U4])
+                h0 = H[p3]
+                h1 = H[p3 + _U1]
+                h2 = H[p3 + _U2]
+                if h0 != 0.0 or h1 != 0.0 or h2 != 0.0:
+                    pv, pt = _book_pending(pv, pt, h0, h1, h2, dx, dy, vx - PS[j8 + _U2], vy - PS[j8 + _U3], r, w,
+                                           rj, PS[j8 + _U4])
+                    H[p3] = 0.0
+                    H[p3 + _U1] = 0.0
+                    H[p3 + _U2] = 0.0
                 p += _U1
                 continue
             d = np.sqrt(rsq)
@@ -552,9 +556,15 @@ def _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart
                 if s_old != 0.0:
                     dfr += hks * s_old * s_old
                     H[p2] = 0.0
-                if H[p3] != 0.0 or H[p3 + _U1] != 0.0 or H[p3 + _U2] != 0.0:
-                    pv, pt = _book_pending(pv, pt, H, p3, dx, dy, vx - PS[j8 + _U2], vy - PS[j8 + _U3], r, w, rj,
-                                           PS[j8 + _U4])
+                h0 = H[p3]
+                h1 = H[p3 + _U1]
+                h2 = H[p3 + _U2]
+                if h0 != 0.0 or h1 != 0.0 or h2 != 0.0:
+                    pv, pt = _book_pending(pv, pt, h0, h1, h2, dx, dy, vx - PS[j8 + _U2], vy - PS[j8 + _U3], r, w,
+                                           rj, PS[j8 + _U4])
+                    H[p3] = 0.0
+                    H[p3 + _U1] = 0.0
+                    H[p3 + _U2] = 0.0
                 p += _U1
                 continue
             # coincident centres (d = 0) push along +y, without a branch: a branch here, never
@@ -975,9 +985,15 @@ def close_pending(dt, PS, nstart, nj, H, ws, WI, WH, BP, BV, BI, VW, FLG, ACC):
         for p in range(nstart[i], nstart[i + 1]):
             j = nj[p]
             p3 = np.uint64(p * NH + 2)
-            if Hf[p3] != 0.0 or Hf[p3 + np.uint64(1)] != 0.0 or Hf[p3 + np.uint64(2)] != 0.0:
-                pv, pt = _book_pending(pv, pt, Hf, p3, PS[i, 0] - PS[j, 0], PS[i, 1] - PS[j, 1], PS[i, 2] - PS[j, 2],
-                                       PS[i, 3] - PS[j, 3], PS[i, 5], PS[i, 4], PS[j, 5], PS[j, 4])
+            h0 = Hf[p3]
+            h1 = Hf[p3 + np.uint64(1)]
+            h2 = Hf[p3 + np.uint64(2)]
+            if h0 != 0.0 or h1 != 0.0 or h2 != 0.0:
+                pv, pt = _book_pending(pv, pt, h0, h1, h2, PS[i, 0] - PS[j, 0], PS[i, 1] - PS[j, 1],
+                                       PS[i, 2] - PS[j, 2], PS[i, 3] - PS[j, 3], PS[i, 5], PS[i, 4], PS[j, 5], PS[j, 4])
+                Hf[p3] = 0.0
+                Hf[p3 + np.uint64(1)] = 0.0
+                Hf[p3 + np.uint64(2)] = 0.0
         for q in range(ws[i], ws[i + 1]):
             b = WI[q, 1]
             touching, delta, nx, ny, cx, cy = candidate_geometry(WI, VW, q, PS[i, 0], PS[i, 1], PS[i, 5])
