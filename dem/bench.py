@@ -1,13 +1,13 @@
 """Speed benchmark of the DEM step: ``python -m dem.bench --n N --steps K --threads T --json``.
 
 Builds a dense bidisperse packing of the paper's rods (diameters 5 and 9 mm, 3:2 by
-weight) in a rigid square box: discs on a jittered grid are grown, frictionless and with
-a soft damped law, until they have about 3.6 contacts each, then the configuration is
-scaled to the real diameters with reference overlaps (delta0) that leave 2% of each
-overlap elastic, so it starts calm. The timed run uses the paper's contact constants
-and gravity. Prints one line (JSON with ``--json``) with ``n, steps, threads,
-contacts_per_particle, particle_steps_per_s`` and ``compile_s`` (first-call compile and
-set-up, not counted in the rate).
+weight) in a rigid square box: discs in rows of even density are grown, frictionless
+and with a soft damped law, until they keep about 3.5 contacts each after a pause, then
+the configuration is scaled to the real diameters with reference overlaps (delta0) that
+leave 2% of each overlap elastic, so it starts calm. The timed run uses the paper's
+contact constants and gravity. Prints one line (JSON with ``--json``) with ``n, steps,
+threads, contacts_per_particle, particle_steps_per_s`` and ``compile_s`` (first-call
+compile and set-up, not counted in the rate).
 """
 
 from __future__ import annotations
@@ -36,14 +36,24 @@ def _number_fraction_small(weight_ratio_small=3.0, weight_ratio_large=2.0):
     return ns / (ns + nl)
 
 
-def dense_packing(n: int, rng=0, target_cpp: float = 3.6, residual: float = 0.02, max_stages: int = 600):
+def dense_packing(n: int, rng=0, target_cpp: float = 3.5, residual: float = 0.02, max_stages: int = 600,
+                  hold_steps: int = 1000):
     """A jammed bidisperse packing of ``n`` discs in a square box, nearly force-free.
 
-    Discs on a jittered grid grow (frictionless, soft damped law) until they have
-    ``target_cpp`` contacts each on average; the configuration is then scaled to the real
-    radii and every contact gets a reference overlap ``delta0 = (1 - residual) * delta``,
-    so under the real law each keeps a small force (``residual`` of its overlap, in the
-    proportions of the grown packing's equilibrium) and the packing starts calm.
+    The discs start in rows of equal spacing (``round(sqrt(n))`` rows of ``n // rows`` or
+    one more discs, so any ``n`` fills the box evenly) and grow (frictionless, soft damped
+    law) until they have ``target_cpp`` contacts each on average. A growing packing is a
+    dense fluid: it may reach that count in a crowded moment and lose it once it settles,
+    so the count must hold after ``hold_steps`` more steps, or growth goes on. The
+    configuration is then scaled to the real radii and every contact gets a reference
+    overlap ``delta0 = (1 - residual) * delta``, so under the real law each keeps a small
+    force (``residual`` of its overlap, in the proportions of the grown packing) and the
+    packing starts calm.
+
+    Until Dec 2026 the discs started on a square grid of ``ceil(sqrt(n))**2`` sites with
+    the last row part-empty, and growth stopped at the first count of ``target_cpp``: for
+    n = 5,000 and 20,000 the packing flowed into the gap and lost its contacts within a few
+    thousand steps of the timed run (3.4 -> 1.5 contacts per disc at 5,000).
 
     Parameters
     ----------
@@ -57,6 +67,8 @@ def dense_packing(n: int, rng=0, target_cpp: float = 3.6, residual: float = 0.02
         Fraction of each overlap left elastic, dimensionless.
     max_stages : int
         Growth stages at most.
+    hold_steps : int
+        Steps the contact count must hold (soft-law steps, no growth).
 
     Returns
     -------
@@ -67,14 +79,17 @@ def dense_packing(n: int, rng=0, target_cpp: float = 3.6, residual: float = 0.02
     rng = np.random.default_rng(rng)
     small = rng.random(n) < _number_fraction_small()
     r_final = np.where(small, R_SMALL, R_LARGE)
-    side_n = int(math.ceil(math.sqrt(n)))
-    pitch = 1.0
-    k = np.arange(n)
-    xy = np.stack([(k % side_n + 0.5) * pitch, (k // side_n + 0.5) * pitch], axis=1)
+    rows = max(1, int(round(math.sqrt(n))))
+    L = math.sqrt(n)  # unit spacing on average
+    per_row = np.full(rows, n // rows)
+    if n % rows:
+        per_row[np.round(np.linspace(0, rows - 1, n % rows)).astype(int)] += 1
+    xy = np.concatenate([np.stack([(np.arange(m) + 0.5) * L / m, np.full(m, (k + 0.5) * L / rows)], axis=1)
+                         for k, m in enumerate(per_row)])
+    pitch = min(L / rows, L / per_row.max())
     xy += rng.uniform(-0.02, 0.02, (n, 2)) * pitch
-    scale0 = 0.95 * pitch / (2 * R_LARGE)  # the largest disc just fits its grid cell
+    scale0 = 0.95 * pitch / (2 * R_LARGE)  # the largest disc just fits its place in a row
     r = r_final * scale0
-    L = side_n * pitch
     box = Body.from_world([[0.0, 0.0], [L, 0.0], [L, L], [0.0, L]], name="box")
     m_small = DENSITY * math.pi * (R_SMALL * scale0) ** 2
     kn = 1.0e5
@@ -88,7 +103,10 @@ def dense_packing(n: int, rng=0, target_cpp: float = 3.6, residual: float = 0.02
     for _ in range(max_stages):
         cpp = sim.contacts_per_particle()
         if cpp >= target_cpp:
-            break
+            sim.run(n_steps=hold_steps)
+            cpp = sim.contacts_per_particle()
+            if cpp >= target_cpp:
+                break
         g = 1.01 if cpp < 1.0 else 1.002
         sim.PS[:, 5] *= g
         grow *= g
