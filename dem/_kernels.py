@@ -187,16 +187,12 @@ def _wall_velocities(vx, vy, w, arm, nx, ny, cx, cy, bx, by, bvx, bvy, bw):
 
 
 @njit(cache=True, inline="always")
-def _book_wall_pending(pv, pt, WH, q, vx, vy, w, arm, nx, ny, cx, cy, bx, by, bvx, bvy, bw):
-    """Like :func:`_book_pending` for disc-wall candidate q (WH[q, 9:12])."""
-    if WH[q, 9] != 0.0 or WH[q, 10] != 0.0 or WH[q, 11] != 0.0:
-        vn, vtl, vta = _wall_velocities(vx, vy, w, arm, nx, ny, cx, cy, bx, by, bvx, bvy, bw)
-        pv += WH[q, 9] * vn + WH[q, 10] * vta
-        pt += WH[q, 11] * vta
-        WH[q, 9] = 0.0
-        WH[q, 10] = 0.0
-        WH[q, 11] = 0.0
-    return pv, pt
+def _book_wall_pending(pv, pt, h9, h10, h11, vx, vy, w, arm, nx, ny, cx, cy, bx, by, bvx, bvy, bw):
+    """Like :func:`_book_pending` for a disc-wall candidate (h9, h10, h11 = WH[q, 9:12]), and
+    for the same reason scalars only: with WH passed in, the wall loop took 23.4 ns per
+    candidate against 21.2 (the settled 563-rod specimen of ``pipeline.bench_model``)."""
+    vn, vtl, vta = _wall_velocities(vx, vy, w, arm, nx, ny, cx, cy, bx, by, bvx, bvy, bw)
+    return pv + (h9 * vn + h10 * vta), pt + h11 * vta
 
 
 # --------------------------------------------------------------------------------------
@@ -386,8 +382,15 @@ def _walls_impl(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW
                 if dpos < d0:
                     WH[q, 1] = dpos
                 WH[q, 2] = 0.0
-                pv, pt = _book_wall_pending(pv, pt, WH, q, vx, vy, w, arm, nx, ny, cx, cy, bx, by, BV[b, 0],
-                                            BV[b, 1], BV[b, 2])
+                h9 = WH[q, 9]
+                h10 = WH[q, 10]
+                h11 = WH[q, 11]
+                if h9 != 0.0 or h10 != 0.0 or h11 != 0.0:
+                    pv, pt = _book_wall_pending(pv, pt, h9, h10, h11, vx, vy, w, arm, nx, ny, cx, cy, bx, by,
+                                                BV[b, 0], BV[b, 1], BV[b, 2])
+                    WH[q, 9] = 0.0
+                    WH[q, 10] = 0.0
+                    WH[q, 11] = 0.0
                 continue
             WH[q, 2] = 1.0
             vn, vtl, vta = _wall_velocities(vx, vy, w, arm, nx, ny, cx, cy, bx, by, BV[b, 0], BV[b, 1], BV[b, 2])
@@ -998,8 +1001,15 @@ def close_pending(dt, PS, nstart, nj, H, ws, WI, WH, BP, BV, BI, VW, FLG, ACC):
             b = WI[q, 1]
             touching, delta, nx, ny, cx, cy = candidate_geometry(WI, VW, q, PS[i, 0], PS[i, 1], PS[i, 5])
             arm = PS[i, 5] - 0.5 * delta if arm_c != 0 else PS[i, 5]
-            pv, pt = _book_wall_pending(pv, pt, WH, q, PS[i, 2], PS[i, 3], PS[i, 4], arm, nx, ny, cx, cy, BP[b, 0],
-                                        BP[b, 1], BV[b, 0], BV[b, 1], BV[b, 2])
+            h9 = WH[q, 9]
+            h10 = WH[q, 10]
+            h11 = WH[q, 11]
+            if h9 != 0.0 or h10 != 0.0 or h11 != 0.0:
+                pv, pt = _book_wall_pending(pv, pt, h9, h10, h11, PS[i, 2], PS[i, 3], PS[i, 4], arm, nx, ny, cx, cy,
+                                            BP[b, 0], BP[b, 1], BV[b, 0], BV[b, 1], BV[b, 2])
+                WH[q, 9] = 0.0
+                WH[q, 10] = 0.0
+                WH[q, 11] = 0.0
     ACC[0, 1] -= 0.5 * dt * pv
     ACC[0, 7] -= 0.5 * dt * pt
 
