@@ -54,8 +54,9 @@ def dense_packing(n: int, rng=0, target_cpp: float = 3.5, residual: float = 0.02
     the last row part-empty, and growth stopped at the first count of ``target_cpp``. At
     n = 5,000 the packing then flowed toward the empty corner (its mean velocity grew along
     (1, 1)) and lost its contacts within the timed run (3.4 -> 1.5 per disc in 6,000
-    steps); at 20,000 it fell to 3.1. Held at fixed radii, a packing grown to 3.6 contacts
-    at 700 discs fell to 2.7: growth can count the collisions of a dense fluid.
+    steps); at 20,000 it fell to 3.1. Held at fixed radii, a packing grown the same way to
+    3.6 contacts (700 discs, from a grid with scattered empty sites) fell to 2.7: growth
+    can count the collisions of a dense fluid.
 
     Parameters
     ----------
