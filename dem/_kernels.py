@@ -165,11 +165,15 @@ def _pair_lag_velocities(dx, dy, vrx, vry, r, w, rj, wj):
 @njit(cache=True, inline="always", fastmath=FASTMATH)
 def _book_pending(pv, pt, h0, h1, h2, dx, dy, vrx, vry, r, w, rj, wj):
     """Add a pair's pending energy terms (h0, h1, h2 = H[p, 2:5]) to the power sums (pv, pt);
-    the caller clears them. Callers test first that there are any: with the test inside this
-    helper the pair loop ran ~12% slower (``python -m dem.bench``, N = 2,500: 28.5 against
-    32.5 M). Scalars only: an array argument of an inlined function leaves reference-count
-    calls in the loop, and a call, even on a path seldom taken, makes the loop keep its
-    values on the stack instead of in registers."""
+    the caller clears them. Scalars only: an array argument of an inlined function leaves
+    reference-count calls in the loop, and a call, even on a path seldom taken, makes the
+    loop keep its values on the stack instead of in registers. Callers test first that
+    there are any: with H passed in and the test inside, the pair loop ran ~12% slower
+    (``python -m dem.bench``, N = 2,500: 28.5 against 32.5 M); with scalars and the test
+    inside, returning a flag for the caller to clear, 0.05-0.4 ns per disc-step slower in
+    each of 6 alternating runs. The two no-force branches of :func:`_rows_impl` therefore
+    each keep their own load-test-book-clear block: one merged branch took 31.3 against
+    29.4-29.8 ns."""
     vn, vta = _pair_lag_velocities(dx, dy, vrx, vry, r, w, rj, wj)
     return pv + (h0 * vn + h1 * vta), pt + h2 * vta
 
