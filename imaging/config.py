@@ -120,6 +120,28 @@ ESTIMATE_MIN_QUALITY = 0.25
 #: the smallest size hint is at least this fraction of the median fitted radius
 ESTIMATE_SMALL_MEDIAN_FRAC = 0.5
 
+# --- scale checks (a given px_per_cm) ---------------------------------------------------
+#: with nominal sizes, a given scale is refused when some other scale (1/3 to 3x it) lets
+#: clearly more of the round faces of a size-agnostic pass match the nominal sizes: fewer
+#: than this fraction of that best count at the given scale. At half the true scale the
+#: small rods pass for large ones and the large ones are lost (467 of 563 on the sample
+#: case); at twice the true scale only the large pass for small ones (86 of 563)
+SCALE_SIZES_MATCH_FRAC = 0.95
+#: ... a check made (it costs a second detection pass) when a nominal class holds fewer than
+#: this fraction of the classified rods, or more than the next fraction of the fits match
+#: no class: at the true scale of the renderer photos (975 and 327 rods) and of the sample
+#: case's four photos no fit is unmatched and the smaller class holds 17 %
+SCALE_CHECK_CLASS_FRAC = 0.02
+SCALE_CHECK_UNMATCHED_FRAC = 0.05
+#: with nominal sizes, a given scale is refused when the touching neighbours overlap by more
+#: than this fraction of the smallest radius (median): rods are rigid, so at the true
+#: scale the median gap is the fit error (+0.005 mm on the sample case, 5 mm rods), at
+#: 1.12x the true scale it is -0.56 mm
+SCALE_MAX_MEDIAN_OVERLAP_R = 0.05
+#: ... and warned about (not refused: a loose specimen has gaps) when the rods' nearest-
+#: neighbour distances imply a scale more than this fraction above the given one
+SCALE_APART_WARN = 0.05
+
 # --- size classes ----------------------------------------------------------------------
 #: a rod belongs to a nominal class if |r / r_nominal - 1| is below this
 CLASS_TOL = 0.12

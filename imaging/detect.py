@@ -454,14 +454,20 @@ def classify_nominal(r_px: np.ndarray, r_nom_px: np.ndarray) -> np.ndarray:
     return np.where(good, k, -1)
 
 
+def _offset_counts(r_px: np.ndarray, r_nom_px: np.ndarray, n_offsets: int = 121) -> tuple[np.ndarray, np.ndarray]:
+    """Additive radius offsets [px] that may stand for the edge fit's bias, and for each
+    the number of radii ``r_px - offset`` that match a nominal class (:func:`classify_nominal`)."""
+    lo = -(C.CLASS_OFFSET_MAX_R * float(np.min(r_nom_px)) + C.CLASS_OFFSET_MAX_PX)
+    grid = np.linspace(lo, C.CLASS_OFFSET_POS_PX, n_offsets)
+    r = np.maximum(r_px[None, :] - grid[:, None], 1e-300)
+    ratio = np.abs(np.log(r[:, :, None] / r_nom_px[None, None, :])).min(axis=2)
+    return grid, (ratio < math.log1p(C.CLASS_TOL)).sum(axis=1)
+
+
 def _class_offset(r_px: np.ndarray, r_nom_px: np.ndarray) -> float:
     """Additive radius offset [px] that makes the most radii match a nominal class."""
-    lo = -(C.CLASS_OFFSET_MAX_R * float(np.min(r_nom_px)) + C.CLASS_OFFSET_MAX_PX)
-    hi = C.CLASS_OFFSET_POS_PX
-    grid = np.linspace(lo, hi, 121)
-    counts = [np.sum(classify_nominal(r_px - b, r_nom_px) >= 0) for b in grid]
-    best = np.flatnonzero(np.asarray(counts) == np.max(counts))
-    return float(np.median(grid[best]))
+    grid, counts = _offset_counts(r_px, r_nom_px)
+    return float(np.median(grid[counts == counts.max()]))
 
 
 def classify_free(r_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1110,6 +1116,16 @@ def detect(
         if np.mean(cls >= 0) < 0.5:
             _raise_no_match(est or estimate_sizes(), px_per_m / 100.0, d_nom_cm)
         good = cls >= 0
+        per_class = np.bincount(cls[good], minlength=len(r_nom_u))
+        suspect = np.mean(good) < 1.0 - C.SCALE_CHECK_UNMATCHED_FRAC or (
+            len(per_class) > 1 and per_class.min() < C.SCALE_CHECK_CLASS_FRAC * per_class.sum())
+        if px_per_cm is not None and suspect:
+            # a scale off by ~1.5-2x can still let one size pass as another nominal one, which
+            # leaves a class (nearly) empty; a second, size-agnostic pass (as long as the first)
+            # tells
+            est = est or estimate_sizes()
+            if est is not None:
+                _check_scale_by_sizes(est[2], px_per_cm, d_nom_cm)
         xy, xy_u, r_fit, r_u, mag, q, inl, rms, cls = (a[good] for a in (xy, xy_u, r_fit, r_u, mag, q, inl, rms, cls))
         # per-class median offset of the edge fit from the nominal radius: the rim/blur
         # bias of the edge detector at this scale (pooled where a class has few rods)
@@ -1164,6 +1180,9 @@ def detect(
     order = np.lexsort((xy[:, 0], np.round(xy[:, 1] / max(r_small, 1.0))))
     arrays = [xy, r_px, r_fit, xy_m, r_m, r_m_meas, cls, mdeg, msnr, q, inl, rms]
     xy, r_px, r_fit, xy_m, r_m, r_m_meas, cls, mdeg, msnr, q, inl, rms = (a[order] for a in arrays)
+    gaps = _neighbour_gaps(xy_m, r_m, px_per_m)
+    if nominal and px_per_cm is not None:
+        _check_overlaps(gaps, xy_m, r_m, px_per_m)
     n_cls = len(class_d_m)
     counts = [int(np.sum(cls == c)) for c in range(n_cls)]
     mass = np.array([np.sum(r_m[cls == c] ** 2) for c in range(n_cls)], float)
@@ -1176,7 +1195,7 @@ def detect(
         "count_per_class": counts,
         "radius_bias_px": bias_report,
         "mass_ratio": [float(m / mass.sum()) for m in mass] if mass.sum() > 0 else [],
-        "neighbour_gaps": _neighbour_gaps(xy_m, r_m, px_per_m),
+        "neighbour_gaps": gaps,
         "n_markers": int(np.sum(np.isfinite(mdeg))),
         "seconds": {"setup": t_setup - t0, "fit": t_fit - t_setup, "classify": t_cls - t_fit, "markers": t_mk - t_cls,
                     "total": time.perf_counter() - t0},
@@ -1194,6 +1213,50 @@ def _markers(fs, xy, r):
     from imaging.markers import read_markers
 
     return read_markers(fs, xy, r)
+
+
+def _check_scale_by_sizes(r_seen_px: np.ndarray, px_per_cm: float, d_nom_cm: np.ndarray):
+    """Refuse a given scale at which clearly fewer of the round faces seen match the nominal
+    sizes than at another scale (from 1/3 to 3 times it).
+
+    At half the true scale the small rods pass for large ones and only the large ones are
+    lost; the scale at which most faces match is then the true one.
+    """
+    r_nom_cm = d_nom_cm / 2
+    n_given = _offset_counts(r_seen_px, r_nom_cm * px_per_cm, 41)[1].max()
+    scales = px_per_cm * np.geomspace(1 / 3, 3, 56)  # steps of 4 %, a third of the class tolerance
+    counts = np.array([_offset_counts(r_seen_px, r_nom_cm * s, 41)[1].max() for s in scales])
+    # the faces match over a band of scales (class tolerance, radius-bias offsets): its middle
+    best = float(np.median(scales[counts == counts.max()]))
+    if n_given < C.SCALE_SIZES_MATCH_FRAC * counts.max():
+        nom = ", ".join(f"{d:g}" for d in d_nom_cm)
+        raise ImagingError(
+            f"at {px_per_cm:.3g} px/cm only {n_given} of {len(r_seen_px)} round faces match the nominal diameters "
+            f"({nom} cm), {int(counts.max())} at ~{best:.3g} px/cm; check --px-per-cm and --diameters-cm"
+        )
+
+
+def _check_overlaps(gaps: dict, xy_m: np.ndarray, r_m: np.ndarray, px_per_m: float):
+    """Refuse a given scale at which neighbouring rods of nominal size overlap deeply.
+
+    The scale the rods' contacts imply is the median over rods of the centre distance
+    to the nearest neighbour (in px) over the two nominal radii.
+    """
+    if len(r_m) < 2:
+        return
+    dist, idx = cKDTree(xy_m).query(xy_m, k=2)
+    implied = np.median(dist[:, 1] * px_per_m / (r_m + r_m[idx[:, 1]])) / 100.0
+    if not gaps or gaps["median_gap_m"] >= -C.SCALE_MAX_MEDIAN_OVERLAP_R * float(np.min(r_m)):
+        if implied > (1.0 + C.SCALE_APART_WARN) * px_per_m / 100.0:
+            # gaps are possible (a loose specimen), overlaps are not: only a warning
+            log.warning("at %.3g px/cm the rods stand apart from their nearest neighbours; if the specimen is "
+                        "dense, its contacts give ~%.3g px/cm: check the scale", px_per_m / 100.0, implied)
+        return
+    raise ImagingError(
+        f"at {px_per_m / 100:.3g} px/cm neighbouring rods overlap by {-gaps['median_gap_m'] * 1000:.2g} mm "
+        f"(median): the scale is too large (the rods' contacts give ~{implied:.3g} px/cm); check --px-per-cm "
+        "and --diameters-cm"
+    )
 
 
 def _raise_no_match(est, px_per_cm: float, d_nom_cm: np.ndarray):

@@ -7,6 +7,9 @@ and the distortion coefficients; the thresholds are those of the issue.
 
 from __future__ import annotations
 
+import logging
+import re
+
 import numpy as np
 import pytest
 
@@ -162,6 +165,40 @@ def test_blank_and_rodless_images_raise():
 def test_wrong_scale_raises(photo30):
     with pytest.raises(ImagingError, match="no rod matches the nominal diameters"):
         detect(photo30.image, px_per_cm=80.0, distortion=photo30.lens.k)
+
+
+@pytest.mark.parametrize("wrong", [15.0, 22.5, 45.0, 60.0])
+def test_scale_off_by_a_factor_raises_and_names_the_true_one(photo30, wrong):
+    """At half the true scale the small rods pass for large ones (only the large are lost),
+    at twice it the large pass for small ones: refused, with the scale the sizes give."""
+    with pytest.raises(ImagingError, match="round faces match the nominal diameters") as err:
+        detect(photo30.image, px_per_cm=wrong, distortion=photo30.lens.k)
+    suggested = float(re.search(r"at ~([0-9.]+) px/cm", str(err.value)).group(1))
+    assert suggested == pytest.approx(30.0, rel=0.05)
+
+
+def test_scale_slightly_too_large_raises(photo30):
+    """10 % too large: the nominal rods overlap their neighbours by ~0.5 mm, which rigid rods
+    cannot; the contacts give the true scale."""
+    with pytest.raises(ImagingError, match="overlap") as err:
+        detect(photo30.image, px_per_cm=33.0, distortion=photo30.lens.k)
+    implied = float(re.search(r"give ~([0-9.]+) px/cm", str(err.value)).group(1))
+    assert implied == pytest.approx(30.0, rel=0.02)
+
+
+def test_scale_slightly_too_small_warns(photo30, caplog):
+    """10 % too small: the rods stand apart, which a loose specimen may; a warning, not an error."""
+    with caplog.at_level(logging.WARNING, logger="imaging.detect"):
+        res = detect(photo30.image, px_per_cm=27.0, distortion=photo30.lens.k)
+    assert len(res) == len(photo30.truth["x_px"])
+    msgs = [r.getMessage() for r in caplog.records if "stand apart" in r.getMessage()]
+    assert len(msgs) == 1
+    implied = float(re.search(r"give ~([0-9.]+) px/cm", msgs[0]).group(1))
+    assert implied == pytest.approx(30.0, rel=0.02)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="imaging.detect"):
+        detect(photo30.image, px_per_cm=30.0, distortion=photo30.lens.k)
+    assert not [r for r in caplog.records if "stand apart" in r.getMessage()]
 
 
 def test_read_image_by_content(tmp_path):

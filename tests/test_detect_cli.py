@@ -147,6 +147,26 @@ def test_scale_matching_no_nominal_size(photo, tmp_path, capsys):
     assert not out.exists()
 
 
+def test_scale_half_the_true_one(photo, tmp_path, capsys):
+    """Half the scale: the small rods would pass for large ones; refused, nothing written."""
+    path, rr = photo
+    out = tmp_path / "p.csv"
+    rc, _, err = _run(capsys, ["detect", str(path), "-o", str(out), "--px-per-cm", str(PX_PER_CM / 2),
+                               "--distortion", str(rr.lens.k1)])
+    _assert_one_line_error(rc, err, "round faces match the nominal diameters", "--px-per-cm")
+    assert not out.exists()
+
+
+def test_scale_a_tenth_too_large(photo, tmp_path, capsys):
+    """10 % too large: the nominal rods would overlap their neighbours; refused, nothing written."""
+    path, rr = photo
+    out = tmp_path / "p.csv"
+    rc, _, err = _run(capsys, ["detect", str(path), "-o", str(out), "--px-per-cm", str(1.1 * PX_PER_CM),
+                               "--distortion", str(rr.lens.k1)])
+    _assert_one_line_error(rc, err, "overlap", "--px-per-cm")
+    assert not out.exists()
+
+
 def test_subprocess_exit_code_and_message(tmp_path):
     bad = tmp_path / "data.tif"
     bad.write_bytes(b"\x00\x01 not a tiff at all")
