@@ -41,6 +41,10 @@ log = logging.getLogger(__name__)
 #: this fraction of its radius, is moved inside to touch the wall (reported); smaller wall
 #: overlaps are kept as reference overlaps. Digitisation errors are a few % of r.
 MOVE_INSIDE_FRACTION = 0.25
+#: ... but a table whose rod centres lie more than max(one rod diameter, this fraction of
+#: the box width) outside the box is refused: a table in mm or cm puts them
+#: 100-1000x too far, digitisation only a fraction of a radius
+OUTSIDE_MARGIN_WIDTH = 0.05
 #: Plate equilibrium: net force on the plate / its load, and its speed (m/s). 1e-3 of the
 #: load: the plate sums ~100 rod contacts whose individual forces fluctuate. The speed bound
 #: is 1 um per 10 ms, far below the test's shear rate.
@@ -145,6 +149,17 @@ def build_specimen(xy_m, r_m, app: Apparatus, *, surcharge_Pa: float, density: f
         raise DEMError(
             f"the rods cannot fit the box: their area is {fill:.0%} of the box below the plate's highest "
             "position; check the scale (px per cm) or raise apparatus.upper_height_m")
+    # digitisation puts a rod at most a fraction of its radius beyond a wall; a centre far
+    # outside is a table in other units or another frame
+    margin = max(2.0 * float(r.max()), OUTSIDE_MARGIN_WIDTH * app.width)
+    # (the box's height may be set from the rods, so only its width and floor bound them)
+    far = (xy[:, 0] < -margin) | (xy[:, 0] > app.width + margin) | (xy[:, 1] < -margin)
+    if np.any(far):
+        raise DEMError(
+            f"{int(far.sum())} of {len(r)} rod centres lie more than {margin * 100:.3g} cm outside the box "
+            f"(0-{app.width:.4g} m wide, floor at 0): x spans {xy[:, 0].min():.4g}-{xy[:, 0].max():.4g} m, "
+            f"y {xy[:, 1].min():.4g}-{xy[:, 1].max():.4g} m; positions must be in metres from the box's inner "
+            "lower-left corner: check the table's units, the scale and apparatus.width_m")
     xy, moved = _inside(xy, r, app)
     if np.any(moved):
         log.warning("%d rods were partly outside the box and were moved inside", int(moved.sum()))

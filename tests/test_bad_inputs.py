@@ -230,6 +230,15 @@ def _track_input(kind):
     return build
 
 
+def _table_in_mm(tmp):
+    """Two rods 5 mm across, positions and radii written in mm instead of m (the run record
+    run.json, completed: false, is written before the table is read)."""
+    table = tmp / "particles.csv"
+    table.write_text("id,x_m,y_m,r_m,size_class\n0,50,10,2.5,0\n1,60,10,2.5,0\n")
+    out = tmp / "settled"
+    return ["settle", str(table), "-o", str(out), "--quiet"], [out / "state.npz", out / "settle_report.json"]
+
+
 def _missing_table(tmp):
     out = tmp / "settled"
     return ["settle", str(tmp / "particles.csv"), "-o", str(out), "--quiet"], [out]
@@ -297,6 +306,7 @@ CASES = {
     "track_no_later_photo": (_track_input("no_after"), "no later photo"),
     "track_sizes_differ": (_track_input("sizes"), "the photos differ in size (64x48 vs 80x48 px)"),
     "settle_missing_table": (_missing_table, "particle table not found"),
+    "settle_table_in_mm": (_table_in_mm, "2 of 2 rod centres lie more than 1 cm outside the box (0-0.2 m wide"),
     # paths that lead outside the case folder
     "photo_dotdot": (_outside("dotdot"), "lies outside the case folder"),
     "photo_absolute": (_outside("absolute"), "lies outside the case folder"),
