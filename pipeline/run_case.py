@@ -98,6 +98,11 @@ def check_photo_sizes(before: Path, during: list[Path]) -> None:
                                f"{before.name} is {shape[1]}x{shape[0]} px; use photos from the same camera set-up")
 
 
+def photos_reached(during: list[dict], x_max_m: float) -> list[dict]:
+    """The photos during shearing whose displacement the model's test reaches (``x_m <= x_max_m``)."""
+    return [p for p in during if p["x_m"] <= x_max_m + 1e-12]
+
+
 def _shear_config(cfg: dict) -> dict:
     """The shear stage's config: snapshots at every photo's displacement as well."""
     out = json.loads(json.dumps(cfg))
@@ -177,8 +182,16 @@ def run_case(case_dir, out_dir, overrides=None, force: bool = False, vector: boo
                 warnings.append(f"photo {item['file']}: only {item['linked']} of {item['rods']} rods could be linked "
                                 "to the photo before shearing; it may show another specimen")
 
-    # ---- comparison (main friction angle)
+    # ---- comparison (main friction angle), at the photos the model's test reaches
     main_tag = phi_tag(phis[0])
+    reached = photos_reached(during, cfg["test"]["x_max_m"])
+    if len(reached) < len(during):
+        beyond = ", ".join(f"{p['file']} ({p['x_m'] * 100:g} cm)" for p in during if p not in reached)
+        msg = (f"photos beyond test.x_max_m = {cfg['test']['x_max_m'] * 100:g} cm are tracked but not compared: "
+               f"{beyond}; raise test.x_max_m to compare them")
+        log.warning("%s", msg)
+        warnings.append(msg)
+    during = reached
     if during:
         cmp_inputs = [out / "track" / f"tracks_{photo_tag(p['x_m'])}.csv" for p in during]
         cmp_inputs += [out / f"shear_{main_tag}" / "timeseries.csv", out / f"settle_{main_tag}" / "state.npz"]

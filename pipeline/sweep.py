@@ -366,7 +366,7 @@ def task_run(cfg: dict, settle: dict, track: dict | None, run_dir: str) -> dict:
     os.environ.setdefault("NUMBA_NUM_THREADS", str(TASK_THREADS))
     stages = list(settle.get("stages", []))
     try:
-        from pipeline.run_case import _shear_config, shear_stage
+        from pipeline.run_case import _shear_config, photos_reached, shear_stage
 
         settle_dir = Path(settle["folder"])
         out = Path(run_dir)
@@ -376,7 +376,7 @@ def task_run(cfg: dict, settle: dict, track: dict | None, run_dir: str) -> dict:
         stages.append(_stage_info(st))
         summary = st.value or json.loads((out / "shear" / "summary.json").read_text())
         result = {"ok": True, "summary": {k: summary.get(k) for k in SUMMARY_COLUMNS}, "metrics": {}}
-        during = [p for p in cfg["photos"]["during"] if p["x_m"] <= sc["test"]["x_max_m"] + 1e-12]
+        during = photos_reached(cfg["photos"]["during"], sc["test"]["x_max_m"])
         if track is not None and during:
             cst = _compare_stage(settle_dir, out / "shear", Path(track["folder"]), during, out / "compare")
             stages.append(_stage_info(cst))

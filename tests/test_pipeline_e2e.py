@@ -161,3 +161,22 @@ def test_a_later_photo_of_another_specimen_is_reported(case, ran, tmp_path):
     assert status["shear_phi16"] == "skipped" and status["track"] == "ran"   # only what changed is redone
     assert any("x040.jpg" in w and "another specimen" in w for w in run["warnings"])
     assert "another specimen" in (out / "report.html").read_text(encoding="utf-8")
+
+
+def test_photos_beyond_the_test_are_tracked_not_compared(ran, case, tmp_path):
+    """A shorter test than the photos (x_max 0.3 cm, photos at 0.2 and 0.4 cm): the run
+    compares the photo it reaches and says which it leaves out (it failed at the comparison
+    before, on a missing snapshot)."""
+    import shutil
+
+    out = tmp_path / "out"
+    shutil.copytree(ran, out)
+    code = main(["run", str(case), "-o", str(out), "--quiet", "--set", "test.rate_m_per_s=0.02",
+                 "--set", "test.x_max_m=0.003"])
+    assert code == 0
+    run = json.loads((out / "run.json").read_text())
+    assert any("x040.jpg (0.4 cm)" in w and "not compared" in w for w in run["warnings"])
+    metrics = _csv(out / "compare" / "metrics.csv")
+    assert set(np.round(metrics["x_m"], 6)) == {0.002}
+    assert (out / "track" / "tracks_x040.csv").is_file()  # the photo is still tracked
+    assert "not compared" in (out / "report.html").read_text(encoding="utf-8")
