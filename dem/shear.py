@@ -77,6 +77,12 @@ RECORD_COLUMNS = (
 STATE_FORMAT_TAG = "rodshear-shear-checkpoint-1"
 
 
+def reaches(x_m: float, x_max_m: float) -> bool:
+    """Whether a test that ends at the shear displacement ``x_max_m`` reaches ``x_m`` (to
+    round-off): the one rule for its snapshots and for the photos they are compared with."""
+    return 0.0 <= x_m <= x_max_m + 1e-12
+
+
 def corrected_ratio(ratio_apparent, dilatancy_rate, phi_uw_deg: float):
     """Box-friction correction of the apparent ratio, eq. (1) / (2) of the paper.
 
@@ -288,7 +294,7 @@ class ShearTest:
         self.app, self.law = app, law
         self.out = Path(out_dir)
         self.rate, self.x_max, self.record_every, self.ramp = float(rate), float(x_max), float(record_every), float(ramp)
-        self.snapshots_at = [float(x) for x in snapshots_at if 0 <= x <= x_max]
+        self.snapshots_at = [float(x) for x in snapshots_at if reaches(x, x_max)]
         self.phi_uw_deg = float(phi_uw_deg)
         self.surcharge_Pa = float(surcharge_Pa)
         self.g = float(gravity)

@@ -99,15 +99,20 @@ def check_photo_sizes(before: Path, during: list[Path]) -> None:
 
 
 def photos_reached(during: list[dict], x_max_m: float) -> list[dict]:
-    """The photos during shearing whose displacement the model's test reaches (``x_m <= x_max_m``)."""
-    return [p for p in during if p["x_m"] <= x_max_m + 1e-12]
+    """The photos during shearing whose displacement the model's test reaches
+    (:func:`dem.shear.reaches`, the rule of its snapshots)."""
+    from dem.shear import reaches
+
+    return [p for p in during if reaches(p["x_m"], x_max_m)]
 
 
 def _shear_config(cfg: dict) -> dict:
     """The shear stage's config: snapshots at every photo's displacement as well."""
+    from dem.shear import reaches
+
     out = json.loads(json.dumps(cfg))
     xs = sorted(set(out["test"]["snapshots_m"]) | {p["x_m"] for p in cfg["photos"]["during"]})
-    out["test"]["snapshots_m"] = [x for x in xs if x <= out["test"]["x_max_m"]]
+    out["test"]["snapshots_m"] = [x for x in xs if reaches(x, out["test"]["x_max_m"])]
     return out
 
 
