@@ -41,6 +41,7 @@ time-series index, up to date after every snapshot (each rewritten atomically).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import io as io_module
@@ -80,6 +81,7 @@ __all__ = [
     "VTKSeries",
     "contact_lines",
     "atomic_write",
+    "hold_folder",
     "load_checkpoint",
     "load_state",
     "read_state_file",
@@ -102,6 +104,10 @@ _META = "meta/"
 TEMP_SUFFIX = ".tmp"
 #: Zip comment prefix of the whole-file SHA-256 digest.
 _DIGEST_TAG = b"rodshear-sha256:"
+#: The empty file in an output folder whose lock marks it as being written (:func:`hold_folder`).
+LOCK_FILE = ".rodshear.lock"
+#: folders this process holds (resolved path -> depth), so that holding is re-entrant
+_HELD: dict[str, int] = {}
 
 
 # --------------------------------------------------------------------------------------
@@ -127,6 +133,50 @@ def atomic_write(path: Path, write, suffix: str = "") -> None:
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+@contextlib.contextmanager
+def hold_folder(folder):
+    """Create ``folder`` and keep every other process out of it while the block runs.
+
+    Two runs writing into one folder would mix their outputs, and each would delete the
+    other's half-written temporaries (a run removes those a killed run left, see
+    :func:`remove_temporaries`); the second run is refused with a :class:`DEMError`
+    instead. The lock is the operating system's (``flock`` on the empty file
+    :data:`LOCK_FILE`, which stays in the folder): it ends with the process that holds
+    it, so a killed run leaves none behind. Holding is re-entrant within a process; where
+    the system has no ``flock`` (Windows), nothing is locked.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    key = str(folder.resolve())
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not on POSIX
+        fcntl = None
+    if fcntl is None or key in _HELD:
+        _HELD[key] = _HELD.get(key, 0) + 1
+        try:
+            yield folder
+        finally:
+            _HELD[key] -= 1
+            if not _HELD[key]:
+                del _HELD[key]
+        return
+    fd = os.open(folder / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise DEMError(f"{folder} is being written by another rodshear process; wait for it to finish, "
+                           "or write to another folder (-o)") from None
+        _HELD[key] = 1
+        try:
+            yield folder
+        finally:
+            del _HELD[key]
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def write_text(path: Path, text: str) -> None:

@@ -432,7 +432,16 @@ class ShearTest:
             refused (logged) and the previous checkpoint, or else the start, is used.
         progress : callable, optional
             ``progress(x_m, x_max)`` after every record.
+
+        Raises
+        ------
+        DEMError
+            Another process is writing into ``out_dir`` (:func:`dem.io.hold_folder`).
         """
+        with dem_io.hold_folder(self.out):
+            return self._run(resume, progress)
+
+    def _run(self, resume: bool, progress) -> ShearResult:
         t0 = time.perf_counter()
         self._prepare(resume)
         dt = self.sim.dt

@@ -44,6 +44,7 @@ import numpy as np
 
 from pipeline.case import SCHEMA
 from pipeline.errors import ConfigError
+from pipeline.stages import hold_folder
 from pipeline.sweep import (canonical_key, dask_client, format_value, gather_runs, one_line,
                             plan_points, save_figure_formats, write_rows)
 
@@ -235,83 +236,83 @@ def calibrate(case_dir, fit: Mapping[str, tuple[float, float]], out_dir, overrid
     evals: dict[tuple, dict] = {}
     done = [0]
 
-    with dask_client(scheduler, workers) as client:
-        def evaluate(points, round_no):
-            points = [p for p in dict.fromkeys(points) if p not in evals]
-            if not points:
-                return
-            runs = plan_points([case_dir], names, points, out, overrides, compare=False, option="--fit")
+    with hold_folder(out):  # a second calibration into the same folder is refused
+        with dask_client(scheduler, workers) as client:
+            def evaluate(points, round_no):
+                points = [p for p in dict.fromkeys(points) if p not in evals]
+                if not points:
+                    return
+                runs = plan_points([case_dir], names, points, out, overrides, compare=False, option="--fit")
 
-            def report(k, n, spec, res):
-                done[0] += 1
-                if progress is not None:
-                    progress(done[0], planned, spec.values, res)
+                def report(k, n, spec, res):
+                    done[0] += 1
+                    if progress is not None:
+                        progress(done[0], planned, spec.values, res)
 
-            results = gather_runs(client, runs, report)
-            for p, spec, res in zip(points, runs, results):
-                evals[p] = _evaluation(p, names, spec, res, record, round_no)
+                results = gather_runs(client, runs, report)
+                for p, spec, res in zip(points, runs, results):
+                    evals[p] = _evaluation(p, names, spec, res, record, round_no)
 
-        evaluate([tuple(_trial(v) for v in combo) for combo in itertools.product(*grids)], 0)
-        for r in range(1, rounds + 1):
-            best = _best(evals)
-            if best is None:
-                break
-            step = step / 2.0
-            trials = []
-            for k in range(len(names)):
-                for sign in (-1.0, 1.0):
-                    v = list(best)
-                    v[k] = _trial(best[k] + sign * step[k])
-                    if lo[k] - 1e-12 <= v[k] <= hi[k] + 1e-12:
-                        trials.append(tuple(v))
-            evaluate(trials, r)
-    best = _best(evals)
-    rows = [evals[p] for p in sorted(evals, key=lambda p: (evals[p]["round"], p))]
-    failed = sum(e["status"] != "ok" for e in rows)
-    if best is None:
-        raise ConfigError(f"calibration of {', '.join(names)}: every evaluation failed "
-                          f"(first error: {rows[0]['error'] if rows else 'none'}); see {out / 'runs'}")
-    parabola = _parabolic_estimate(evals, best) if len(names) == 1 else None
-    contrast = _contrast(evals, best, (hi - lo) / (coarse - 1))
-    if math.isfinite(contrast) and contrast < MIN_CONTRAST:
-        log.warning("the misfit changes by only %.0f %% one grid step from the best value: the record "
-                    "hardly constrains %s", 100 * contrast, ", ".join(names))
-    on_edge = [n for k, n in enumerate(names) if best[k] in (_trial(lo[k]), _trial(hi[k]))]
-    if on_edge:
-        log.warning("best %s at the end of the range: widen --fit", ", ".join(on_edge))
-    result = {
-        "case": str(case_dir), "fit": {n: [float(a), float(b)] for n, a, b in zip(names, lo, hi)},
-        "best": {n: best[k] for k, n in enumerate(names)}, "misfit": evals[best]["misfit"],
-        "misfit_ratio": evals[best]["misfit_ratio"], "misfit_y": evals[best]["misfit_y"],
-        "best_folder": evals[best]["folder"],
-        "resolution": {n: float(step[k]) for k, n in enumerate(names)},
-        "parabolic_estimate": parabola, "on_edge": on_edge, "contrast": contrast,
-        "poorly_constrained": bool(math.isfinite(contrast) and contrast < MIN_CONTRAST),
-        "coarse": coarse, "rounds": rounds, "n_evaluations": len(rows), "failed": failed,
-        "misfit_definition": (f"J = {W_RATIO:g}*mean(((r_sim-r_rec)/S_r)^2) + {W_Y:g}*mean(((y_sim-y_rec)/S_y)^2) "
-                              f"on the record's samples 0 < x <= x_end; S_r = max|r_rec|, "
-                              f"S_y = max(max|y_rec|, {Y_SCALE_FLOOR_M:g} m)"),
-        "evaluations": rows, "wall_time_s": time.perf_counter() - t0,
-    }
-    out.mkdir(parents=True, exist_ok=True)
-    columns = names + ["round", "misfit", "misfit_ratio", "misfit_y", "peak_ratio_apparent", "runtime_s",
-                       "status", "error"]
-    write_rows(out / "calibration.csv", columns, rows)
-    from pipeline.model_stages import _provenance
-    from pipeline.stages import write_json
+            evaluate([tuple(_trial(v) for v in combo) for combo in itertools.product(*grids)], 0)
+            for r in range(1, rounds + 1):
+                best = _best(evals)
+                if best is None:
+                    break
+                step = step / 2.0
+                trials = []
+                for k in range(len(names)):
+                    for sign in (-1.0, 1.0):
+                        v = list(best)
+                        v[k] = _trial(best[k] + sign * step[k])
+                        if lo[k] - 1e-12 <= v[k] <= hi[k] + 1e-12:
+                            trials.append(tuple(v))
+                evaluate(trials, r)
+        best = _best(evals)
+        rows = [evals[p] for p in sorted(evals, key=lambda p: (evals[p]["round"], p))]
+        failed = sum(e["status"] != "ok" for e in rows)
+        if best is None:
+            raise ConfigError(f"calibration of {', '.join(names)}: every evaluation failed "
+                              f"(first error: {rows[0]['error'] if rows else 'none'}); see {out / 'runs'}")
+        parabola = _parabolic_estimate(evals, best) if len(names) == 1 else None
+        contrast = _contrast(evals, best, (hi - lo) / (coarse - 1))
+        if math.isfinite(contrast) and contrast < MIN_CONTRAST:
+            log.warning("the misfit changes by only %.0f %% one grid step from the best value: the record "
+                        "hardly constrains %s", 100 * contrast, ", ".join(names))
+        on_edge = [n for k, n in enumerate(names) if best[k] in (_trial(lo[k]), _trial(hi[k]))]
+        if on_edge:
+            log.warning("best %s at the end of the range: widen --fit", ", ".join(on_edge))
+        result = {
+            "case": str(case_dir), "fit": {n: [float(a), float(b)] for n, a, b in zip(names, lo, hi)},
+            "best": {n: best[k] for k, n in enumerate(names)}, "misfit": evals[best]["misfit"],
+            "misfit_ratio": evals[best]["misfit_ratio"], "misfit_y": evals[best]["misfit_y"],
+            "best_folder": evals[best]["folder"],
+            "resolution": {n: float(step[k]) for k, n in enumerate(names)},
+            "parabolic_estimate": parabola, "on_edge": on_edge, "contrast": contrast,
+            "poorly_constrained": bool(math.isfinite(contrast) and contrast < MIN_CONTRAST),
+            "coarse": coarse, "rounds": rounds, "n_evaluations": len(rows), "failed": failed,
+            "misfit_definition": (f"J = {W_RATIO:g}*mean(((r_sim-r_rec)/S_r)^2) + {W_Y:g}*mean(((y_sim-y_rec)/S_y)^2) "
+                                  f"on the record's samples 0 < x <= x_end; S_r = max|r_rec|, "
+                                  f"S_y = max(max|y_rec|, {Y_SCALE_FLOOR_M:g} m)"),
+            "evaluations": rows, "wall_time_s": time.perf_counter() - t0,
+        }
+        columns = names + ["round", "misfit", "misfit_ratio", "misfit_y", "peak_ratio_apparent", "runtime_s",
+                           "status", "error"]
+        write_rows(out / "calibration.csv", columns, rows)
+        from pipeline.model_stages import _provenance
+        from pipeline.stages import write_json
 
-    figs = []
-    try:
-        figs = [str(p) for p in save_figure_formats(calibration_figure(record, result, names),
-                                                     out / "calibration")]
-    except Exception as exc:  # the numbers are the result; a figure problem must not lose them
-        log.warning("calibration figure not written: %s", one_line(exc))
-    result["figure"] = figs
-    result["csv"] = str(out / "calibration.csv")
-    result["json"] = str(out / "calibration.json")
-    cfg = plan_points([case_dir], names, [best], out, overrides, compare=False, option="--fit")[0].cfg
-    write_json(out / "calibration.json", _provenance("calibrate", cfg, True, **result))
-    return result
+        figs = []
+        try:
+            figs = [str(p) for p in save_figure_formats(calibration_figure(record, result, names),
+                                                         out / "calibration")]
+        except Exception as exc:  # the numbers are the result; a figure problem must not lose them
+            log.warning("calibration figure not written: %s", one_line(exc))
+        result["figure"] = figs
+        result["csv"] = str(out / "calibration.csv")
+        result["json"] = str(out / "calibration.json")
+        cfg = plan_points([case_dir], names, [best], out, overrides, compare=False, option="--fit")[0].cfg
+        write_json(out / "calibration.json", _provenance("calibrate", cfg, True, **result))
+        return result
 
 
 def _evaluation(point: tuple, names: Sequence[str], spec, res: dict, record: dict, round_no: int) -> dict:

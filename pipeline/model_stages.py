@@ -24,7 +24,7 @@ from dem.settle import SettleError, settle
 from dem.shear import ShearTest, git_revision, versions
 from pipeline.case import resolve_threads
 from pipeline.errors import ConfigError
-from pipeline.stages import output_folder, write_json
+from pipeline.stages import hold_folder, output_folder, write_json
 
 log = logging.getLogger(__name__)
 
@@ -123,35 +123,36 @@ def run_settle(particles_csv, out_dir, cfg: dict, progress=None) -> dict:
     xy = np.column_stack([table["x_m"], table["y_m"]])
     app = apparatus(cfg, specimen_top_m=float(np.max(xy[:, 1] + r)))
     law = contact_law(cfg)
-    out.mkdir(parents=True, exist_ok=True)  # only once the inputs have passed their checks
-    write_json(out / "run.json", _provenance("settle", cfg, False))
-    ids = table["id"].astype(np.int64) if "id" in table else None
-    theta = None
-    if "marker_deg" in table:
-        mk = np.asarray(table["marker_deg"], dtype=np.float64)
-        theta = np.where(np.isfinite(mk), np.radians(mk), 0.0)
-    s = cfg["settle"]
-    try:
-        res = settle(xy, r, app, law, surcharge_Pa=cfg["test"]["surcharge_Pa"], density=cfg["material"]["density_kg_m3"],
-                     ids=ids, group=table["size_class"], theta=theta, dt=cfg["test"]["dt_s"],
-                     unbalanced_tol=s["unbalanced_ratio"], max_time_s=s["max_time_s"], ramp_time_s=s["surcharge_ramp_s"],
-                     threads=cfg["run"]["threads"], progress=progress, checkpoint=out / SETTLE_CHECKPOINT,
-                     resume=True)
-    except SettleError as exc:
-        dem_io.save_state(out / "unsettled_state.npz", exc.state, law=law)
-        write_json(out / "settle_report.json", exc.report)
-        raise
-    if progress is not None:
-        progress(1.0)  # equilibrium reached: the bar runs on the share of the allowed time
-    report = res.report
-    meta = {"apparatus": {f.name: getattr(app, f.name) for f in fields(app)}, "photo_xy_m": xy.tolist()}
-    dem_io.save_state(out / "state.npz", res.state, law=law, metadata=meta)
-    report["apparatus"] = meta["apparatus"]
-    write_json(out / "settle_report.json", report)
-    write_json(out / "run.json", _provenance("settle", cfg, True, wall_time_s=time.perf_counter() - t0,
-                                              dt_s=report["dt_s"], summary={k: v for k, v in report.items()
-                                                                            if k != "history"}))
-    return report
+    # the folder is made only once the inputs have passed their checks; held while written
+    with hold_folder(out):
+        write_json(out / "run.json", _provenance("settle", cfg, False))
+        ids = table["id"].astype(np.int64) if "id" in table else None
+        theta = None
+        if "marker_deg" in table:
+            mk = np.asarray(table["marker_deg"], dtype=np.float64)
+            theta = np.where(np.isfinite(mk), np.radians(mk), 0.0)
+        s = cfg["settle"]
+        try:
+            res = settle(xy, r, app, law, surcharge_Pa=cfg["test"]["surcharge_Pa"],
+                         density=cfg["material"]["density_kg_m3"], ids=ids, group=table["size_class"], theta=theta,
+                         dt=cfg["test"]["dt_s"], unbalanced_tol=s["unbalanced_ratio"], max_time_s=s["max_time_s"],
+                         ramp_time_s=s["surcharge_ramp_s"], threads=cfg["run"]["threads"], progress=progress,
+                         checkpoint=out / SETTLE_CHECKPOINT, resume=True)
+        except SettleError as exc:
+            dem_io.save_state(out / "unsettled_state.npz", exc.state, law=law)
+            write_json(out / "settle_report.json", exc.report)
+            raise
+        if progress is not None:
+            progress(1.0)  # equilibrium reached: the bar runs on the share of the allowed time
+        report = res.report
+        meta = {"apparatus": {f.name: getattr(app, f.name) for f in fields(app)}, "photo_xy_m": xy.tolist()}
+        dem_io.save_state(out / "state.npz", res.state, law=law, metadata=meta)
+        report["apparatus"] = meta["apparatus"]
+        write_json(out / "settle_report.json", report)
+        write_json(out / "run.json", _provenance("settle", cfg, True, wall_time_s=time.perf_counter() - t0,
+                                                  dt_s=report["dt_s"], summary={k: v for k, v in report.items()
+                                                                                if k != "history"}))
+        return report
 
 
 def load_settled(settled_dir):

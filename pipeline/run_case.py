@@ -37,7 +37,7 @@ from imaging.errors import ImagingError
 from pipeline import compare as cmp
 from pipeline.case import case_path, friction_angles, load_config, resolve_threads, usable_cores
 from pipeline.errors import ConfigError
-from pipeline.stages import StageResult, output_folder, run_stage
+from pipeline.stages import StageResult, hold_folder, output_folder, run_stage
 
 log = logging.getLogger(__name__)
 
@@ -136,18 +136,25 @@ def run_case(case_dir, out_dir, overrides=None, force: bool = False, vector: boo
         ``progress_factory(stage_name, total, unit)`` -> context manager yielding an object
         with ``.to(value)``; the CLI passes tqdm bars.
     """
-    from imaging.io import read_image
-
     t0 = time.perf_counter()
     cfg, case = load_case(case_dir, overrides)
     out = output_folder(out_dir)
-    bars = progress_factory or _no_progress
-    stages: list[StageResult] = []
-    warnings: list[str] = []
     photo_before = case / cfg["photos"]["before"]
     during = sorted(cfg["photos"]["during"], key=lambda p: p["x_m"])
     check_photo_sizes(photo_before, [case / p["file"] for p in during])
-    out.mkdir(parents=True, exist_ok=True)  # only once every input has passed its checks
+    # the folder is made only once every input has passed its checks; held, so that a second
+    # run into it is refused instead of deleting this one's temporaries
+    with hold_folder(out):
+        return _run_chain(case, cfg, out, photo_before, during, force, vector, progress_factory or _no_progress, t0)
+
+
+def _run_chain(case: Path, cfg: dict, out: Path, photo_before: Path, during: list, force: bool, vector: bool,
+               bars, t0: float) -> dict:
+    """The stages of :func:`run_case`, in its held output folder."""
+    from imaging.io import read_image
+
+    stages: list[StageResult] = []
+    warnings: list[str] = []
 
     # ---- detection
     img_cfg = {"imaging": cfg["imaging"], "width_m": cfg["apparatus"]["width_m"]}

@@ -60,6 +60,14 @@ def output_folder(out_dir) -> Path:
     return out
 
 
+def hold_folder(out_dir):
+    """Context manager: create the output folder and keep other processes out of it
+    (:func:`dem.io.hold_folder`; a second run into it is refused with one line)."""
+    from dem.io import hold_folder as _dem_hold_folder
+
+    return _dem_hold_folder(out_dir)
+
+
 def atomic_write(path, write) -> Path:
     """The pipeline's atomic writer: ``write(tmp_path)`` on a temporary file next to ``path``
     (``.<name>.<random>.tmp``), flushed to disk, then renamed over ``path``; on any failure

@@ -57,7 +57,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from pipeline.case import SCHEMA, parse_override
 from pipeline.errors import ConfigError
-from pipeline.stages import output_folder
+from pipeline.stages import hold_folder, output_folder
 
 log = logging.getLogger(__name__)
 
@@ -566,9 +566,15 @@ def run_sweep(case_dirs, vary: Mapping[str, Sequence], out_dir, scheduler=None, 
     out = Path(out_dir)
     runs = plan_sweep(case_dirs, vary, out, overrides)
     _require_dask()
-    out.mkdir(parents=True, exist_ok=True)
-    with dask_client(scheduler, workers) as client:
-        results = gather_runs(client, runs, progress)
+    with hold_folder(out):  # a second sweep into the same folder is refused
+        with dask_client(scheduler, workers) as client:
+            results = gather_runs(client, runs, progress)
+        return _sweep_outputs(out, runs, results, vary, t0)
+
+
+def _sweep_outputs(out: Path, runs: Sequence[RunSpec], results: Sequence[dict], vary: Mapping[str, Sequence],
+                   t0: float) -> dict:
+    """Write ``sweep.csv``, its figure and ``sweep.json``; returns :func:`run_sweep`'s result."""
     names = list(vary)
     columns, rows = sweep_table(runs, results, names)
     csv_path = write_rows(out / "sweep.csv", columns, rows)

@@ -21,6 +21,7 @@ PNG figures carry no date (pipeline.figures writes fixed metadata), npz archives
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -485,3 +486,73 @@ def test_checkpoints_of_another_run_are_dropped_before_the_shear_stage(tmp_path)
             inp.write_bytes(b"settled again")
         _drop_foreign_checkpoints(folder, [inp], new_settings, force=change == "force")
         assert not (folder / CHECKPOINT_FILE).exists() and not (folder / CHECKPOINT_PREV_FILE).exists(), change
+
+
+# ---------------------------------------------------------------------------- two runs, one folder
+#: A second process that holds a folder as a run of ours does, until it is killed.
+_HOLDER = ("import sys, time\n"
+           "from dem.io import hold_folder\n"
+           "with hold_folder(sys.argv[1]):\n"
+           "    print('held', flush=True)\n"
+           "    time.sleep(300)\n")
+
+
+@contextlib.contextmanager
+def _held_by_another_process(folder: Path):
+    proc = subprocess.Popen([sys.executable, "-c", _HOLDER, str(folder)], cwd=ROOT, stdout=subprocess.PIPE,
+                            text=True)
+    try:
+        assert proc.stdout.readline().strip() == "held"
+        yield proc
+    finally:
+        proc.kill()
+        proc.wait()
+        proc.stdout.close()
+
+
+def test_a_shear_test_into_a_folder_another_run_writes_is_refused_until_that_run_dies(small, tmp_path):
+    from dem.errors import DEMError
+
+    state, app, law = small
+    folder = tmp_path / "shear"
+    with _held_by_another_process(folder) as holder:
+        with pytest.raises(DEMError, match="being written by another rodshear process") as err:
+            ShearTest(state, app, law, folder, **SMALL_KW).run()
+        assert "\n" not in str(err.value) and "another folder" in str(err.value)
+        assert [p.name for p in folder.iterdir()] == [dem_io.LOCK_FILE]     # nothing of the refused run
+        holder.kill()           # kill -9: the lock goes with the process
+        holder.wait()
+        ShearTest(state, app, law, folder, **SMALL_KW).run()
+    assert (folder / "timeseries.csv").is_file()
+
+
+def _another_process_tries(folder: Path) -> str:
+    """What another process gets that tries to hold ``folder``: 'held' or its error."""
+    code = ("import sys\nfrom dem.errors import DEMError\nfrom dem.io import hold_folder\n"
+            "try:\n    with hold_folder(sys.argv[1]):\n        print('held')\n"
+            "except DEMError as exc:\n    print(exc)\n")
+    return subprocess.run([sys.executable, "-c", code, str(folder)], cwd=ROOT, capture_output=True, text=True,
+                          timeout=60, check=True).stdout.strip()
+
+
+def test_holding_a_folder_is_reentrant_in_a_process_and_released_after(tmp_path):
+    folder = tmp_path / "out"
+    with dem_io.hold_folder(folder):
+        with dem_io.hold_folder(folder / "."):      # the same folder by another name
+            assert "being written by another rodshear process" in _another_process_tries(folder)
+        assert "being written by another rodshear process" in _another_process_tries(folder)  # still held
+    assert _another_process_tries(folder) == "held"                 # released
+    assert (folder / dem_io.LOCK_FILE).read_bytes() == b""   # empty, so outputs stay byte-identical
+
+
+def test_rodshear_run_into_a_folder_another_run_writes_exits_2_and_touches_nothing(tmp_path, capsys):
+    from pipeline.cli import main
+
+    out = tmp_path / "out"
+    with _held_by_another_process(out):
+        code = main(["run", str(ROOT / "sample_images" / "case1"), "-o", str(out), "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert err.count("\n") == 0 and err.startswith("rodshear run: error: ")
+    assert "being written by another rodshear process" in err and "-o" in err
+    assert [p.name for p in out.iterdir()] == [dem_io.LOCK_FILE]
