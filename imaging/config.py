@@ -142,6 +142,18 @@ SCALE_MAX_MEDIAN_OVERLAP_R = 0.05
 #: neighbour distances imply a scale more than this fraction above the given one
 SCALE_APART_WARN = 0.05
 
+# --- resolution ------------------------------------------------------------------------
+#: the smallest rods must be at least this many px across: on renderer photos of 327 rods
+#: (271 of 0.5 cm) every rod is found at 20 and 24 px/cm (10 and 12 px across), 319 at 18,
+#: 261 at 16, 126 at 14, 61 at 12; on the sample photo scaled down from 40 px/cm, all 563
+#: at 20 px/cm, 517 at 16, 309 at 14. Below it rods are lost without any other sign
+MIN_ROD_DIAMETER_PX = 10.0
+#: ... with free sizes, the measured diameter of the smallest class (of those holding 5 % of
+#: the rods or more) must reach this: the half-level outline they are measured at lies inside
+#: the rim (the 10 px rods of the sample photo at 20 px/cm measure 9.37 px, 8 px ones 7.65)
+MIN_ROD_DIAMETER_FREE_PX = 9.0
+MIN_CLASS_FRAC_FREE = 0.05
+
 # --- size classes ----------------------------------------------------------------------
 #: a rod belongs to a nominal class if |r / r_nominal - 1| is below this
 CLASS_TOL = 0.12

@@ -1042,6 +1042,7 @@ def detect(
 
     est = None
     if nominal and px_per_cm is not None:
+        _check_resolution(float(d_nom_cm[0]) * px_per_cm, px_per_cm, float(d_nom_cm[0]))
         r_nom_px = d_nom_cm / 2 * px_per_cm
         r_small, r_max = float(r_nom_px[0]), float(r_nom_px[-1])
     else:
@@ -1141,6 +1142,8 @@ def detect(
             off = r_u - r_nom_u[cls]
             bias = np.array([float(np.median(off[cls == c])) if np.sum(cls == c) >= 10 else float(np.median(off))
                              for c in range(len(r_nom_u))])
+        if px_per_cm is None:  # the scale measured from the box width
+            _check_resolution(float(d_nom_cm[0]) * px_per_m / 100.0, px_per_m / 100.0, float(d_nom_cm[0]))
         r_corr_u = r_u - bias[cls]
         bias_report = [float(b) for b in bias]
         r_px = r_corr_u * mag
@@ -1153,6 +1156,8 @@ def detect(
         bias_report = [float(bias_px)]
         r_px = r_corr_u * mag
         cls, cls_r = classify_free(r_corr_u)
+        share = np.bincount(cls, minlength=len(cls_r)) / len(cls)
+        _check_resolution(2.0 * float(np.min(cls_r[share >= C.MIN_CLASS_FRAC_FREE], initial=np.inf)))
         r_m = r_corr_u / px_per_m
         class_d_m = 2 * cls_r / px_per_m
     if roi_rect is None:
@@ -1257,6 +1262,23 @@ def _check_overlaps(gaps: dict, xy_m: np.ndarray, r_m: np.ndarray, px_per_m: flo
         f"(median): the scale is too large (the rods' contacts give ~{implied:.3g} px/cm); check --px-per-cm "
         "and --diameters-cm"
     )
+
+
+def _check_resolution(d_px: float, px_per_cm: float | None = None, d_cm: float | None = None) -> None:
+    """Refuse a photo whose smallest rods are below :data:`config.MIN_ROD_DIAMETER_PX` across
+    at ``px_per_cm`` for nominal rods of ``d_cm``; without them, ``d_px`` is a measured
+    diameter (free sizes) held to :data:`config.MIN_ROD_DIAMETER_FREE_PX`."""
+    free = px_per_cm is None or d_cm is None
+    need = C.MIN_ROD_DIAMETER_FREE_PX if free else C.MIN_ROD_DIAMETER_PX
+    if d_px >= need:
+        return
+    if free:
+        raise ImagingError(f"the smallest rods measure only {d_px:.1f} px across (at half the face level); "
+                           f"detection needs at least {need:g} px on that measure and loses rods below it: use a "
+                           "photo of higher resolution")
+    raise ImagingError(f"at {px_per_cm:.3g} px/cm the {d_cm:g} cm rods are only {d_px:.1f} px across; detection "
+                       f"needs at least {need:g} px ({need / d_cm:.3g} px/cm for {d_cm:g} cm rods) and loses rods "
+                       "below that: use a photo of higher resolution, or check --px-per-cm")
 
 
 def _raise_no_match(est, px_per_cm: float, d_nom_cm: np.ndarray):

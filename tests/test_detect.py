@@ -167,14 +167,34 @@ def test_wrong_scale_raises(photo30):
         detect(photo30.image, px_per_cm=80.0, distortion=photo30.lens.k)
 
 
-@pytest.mark.parametrize("wrong", [15.0, 22.5, 45.0, 60.0])
-def test_scale_off_by_a_factor_raises_and_names_the_true_one(photo30, wrong):
+@pytest.mark.parametrize("true, wrong", [(60.0, 30.0), (30.0, 22.5), (30.0, 45.0), (30.0, 60.0)])
+def test_scale_off_by_a_factor_raises_and_names_the_true_one(request, true, wrong):
     """At half the true scale the small rods pass for large ones (only the large are lost),
     at twice it the large pass for small ones: refused, with the scale the sizes give."""
+    photo = request.getfixturevalue(f"photo{true:.0f}")
     with pytest.raises(ImagingError, match="round faces match the nominal diameters") as err:
-        detect(photo30.image, px_per_cm=wrong, distortion=photo30.lens.k)
+        detect(photo.image, px_per_cm=wrong, distortion=photo.lens.k)
     suggested = float(re.search(r"at ~([0-9.]+) px/cm", str(err.value)).group(1))
-    assert suggested == pytest.approx(30.0, rel=0.05)
+    assert suggested == pytest.approx(true, rel=0.05)
+
+
+def test_rods_fewer_than_10_px_across_are_refused(packing, photo30):
+    """Below 10 px across rods are lost with no other sign (on this packing all 327 are found
+    at 20 px/cm, 319 at 18, 261 at 16): such a photo, or a scale that makes the rods so
+    small, is refused whether the scale is given, measured from the box or not used."""
+    pk, _ = packing
+    rr = _render(packing, 20.0)
+    assert len(detect(rr.image, px_per_cm=20.0, distortion=rr.lens.k)) == len(pk.r_m)
+    assert len(detect(rr.image, free_sizes=True, distortion=rr.lens.k)) == len(pk.r_m)
+    rr = _render(packing, 18.0)
+    for kw in ({"px_per_cm": 18.0}, {}):          # given; measured from the box width
+        with pytest.raises(ImagingError, match="0.5 cm rods are only 9.0 px across") as err:
+            detect(rr.image, distortion=rr.lens.k, **kw)
+        assert "higher resolution" in str(err.value) and "20 px/cm" in str(err.value)
+    with pytest.raises(ImagingError, match=r"the smallest rods measure only [0-9.]+ px across"):
+        detect(rr.image, free_sizes=True, distortion=rr.lens.k)
+    with pytest.raises(ImagingError, match="0.5 cm rods are only 7.5 px across"):  # half the scale of a good photo
+        detect(photo30.image, px_per_cm=15.0, distortion=photo30.lens.k)
 
 
 def test_scale_slightly_too_large_raises(photo30):

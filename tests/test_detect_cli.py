@@ -148,10 +148,21 @@ def test_scale_matching_no_nominal_size(photo, tmp_path, capsys):
 
 
 def test_scale_half_the_true_one(photo, tmp_path, capsys):
-    """Half the scale: the small rods would pass for large ones; refused, nothing written."""
+    """Half the scale: the small rods would be 7.5 px across, too few to detect them; refused,
+    nothing written (test_detect.py checks the scale a wrong but resolvable scale is told)."""
     path, rr = photo
     out = tmp_path / "p.csv"
     rc, _, err = _run(capsys, ["detect", str(path), "-o", str(out), "--px-per-cm", str(PX_PER_CM / 2),
+                               "--distortion", str(rr.lens.k1)])
+    _assert_one_line_error(rc, err, "0.5 cm rods are only 7.5 px across", "higher resolution", "--px-per-cm")
+    assert not out.exists()
+
+
+def test_scale_two_thirds_of_the_true_one(photo, tmp_path, capsys):
+    """Two thirds of the scale (the small rods 10 px across): refused with the scale the sizes give."""
+    path, rr = photo
+    out = tmp_path / "p.csv"
+    rc, _, err = _run(capsys, ["detect", str(path), "-o", str(out), "--px-per-cm", str(PX_PER_CM * 2 / 3),
                                "--distortion", str(rr.lens.k1)])
     _assert_one_line_error(rc, err, "round faces match the nominal diameters", "--px-per-cm")
     assert not out.exists()
