@@ -184,6 +184,20 @@ WALL_DULL_FACE_FRAC = 0.85
 #: the specimen is the union of graph components holding at least this fraction of rods
 REGION_MIN_FRAC = 0.05
 
+# --- camera tilt -------------------------------------------------------------------------
+#: the floor is the line the lowest rods' outlines rest on: rods within this many small
+#: radii of it support it (a straight-line fit through their lowest points)
+TILT_FLOOR_TOL_R = 0.15
+#: ... and at least this many, spanning at least this fraction of the specimen's width
+TILT_MIN_SUPPORT = 8
+TILT_MIN_SPAN = 0.5
+#: the box frame is levelled when the floor's tilt in the photo is at least this [deg]: on
+#: renderer photos turned by 0.3-3 deg the tilt is found to 0.015 deg, and an untilted
+#: photo gives 0.008 deg (27 um over 20 cm), left as it is
+TILT_MIN_DEG = 0.05
+#: a larger tilt is not believed (no level floor line-up, e.g. a heap): warned, not applied
+TILT_MAX_DEG = 10.0
+
 # --- markers -------------------------------------------------------------------------------
 #: radial band of the coarse search, in units of the radius (the renderer's line runs
 #: from 0.10 to 0.82 r; hand-painted lines on real rods run through the face)

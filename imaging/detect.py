@@ -529,9 +529,14 @@ class DetectionResult:
     px_per_m : float
         Scale [px/m] (given or measured from the box's inner width).
     origin_px : ndarray of shape (2,)
-        Undistorted pixel position of the physical origin.
+        Position of the physical origin in undistorted pixels, levelled by ``tilt_deg``
+        about the photo's centre (:func:`level`).
     roi_px : ndarray of shape (4, 2)
         Specimen region (box interior) in the photo, corners in pixels.
+    tilt_deg : float
+        Angle of the box in the photo [deg, CCW on screen] that the physical frame was
+        levelled by (0 where below :data:`config.TILT_MIN_DEG` or with a given ROI);
+        ``xy_m`` and ``marker_deg`` are in the levelled frame.
     summary : dict
         Counts per class, mass ratio, overlaps/gaps between fitted neighbours, timings.
     """
@@ -556,6 +561,7 @@ class DetectionResult:
     image_shape: tuple[int, ...]
     channel: str
     scale_source: str
+    tilt_deg: float = 0.0
     summary: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
@@ -672,6 +678,8 @@ def _jsonable(obj):
 def format_summary(s: dict) -> str:
     """Summary dict -> text lines (also logged by the CLI)."""
     lines = [f"rods: {s.get('n_rods', 0)}  scale: {s.get('px_per_cm', float('nan')):.3f} px/cm ({s.get('scale_source', '?')})"]
+    if s.get("tilt_deg"):
+        lines.append(f"box tilted by {s['tilt_deg']:+.3f} deg in the photo (CCW positive): frame levelled")
     for k, (cnt, d_cm) in enumerate(zip(s.get("count_per_class", []), s.get("class_diameters_cm", []))):
         lines.append(f"class {k}: {cnt} rods, diameter {d_cm:.4f} cm")
     if s.get("mass_ratio"):
@@ -717,6 +725,46 @@ def _region_from_rods(xy: np.ndarray, r: np.ndarray) -> np.ndarray:
         inside = np.array([cv2.pointPolygonTest(hull, (float(x), float(y)), False) >= 0 for x, y in xy])
         keep |= inside
     return keep
+
+
+def _floor_tilt(xy_u: np.ndarray, r_u: np.ndarray, r_small: float, r_max: float) -> tuple[float, int]:
+    """Slope angle [rad] of the box floor in undistorted pixels (y down; > 0: the floor
+    falls to the right on screen) and how many rods rest on it; (0, 0) where no floor
+    lines up (:data:`config.TILT_MIN_SUPPORT`, :data:`config.TILT_MIN_SPAN`).
+
+    The lowest rod outline of each strip of the specimen 2 large diameters wide gives a
+    robust (Theil-Sen) first line; the rods whose lowest points lie within
+    :data:`config.TILT_FLOOR_TOL_R` small radii of it are then fitted by least squares.
+    """
+    from scipy.stats import theilslopes
+
+    if len(r_u) < C.TILT_MIN_SUPPORT:
+        return 0.0, 0
+    x, b = xy_u[:, 0], xy_u[:, 1] + r_u
+    lo, hi = float(x.min()), float(x.max())
+    n_strips = max(4, int((hi - lo) / (4.0 * r_max)))
+    strip = np.minimum(((x - lo) / max(hi - lo, 1e-9) * n_strips).astype(int), n_strips - 1)
+    lowest = [np.nonzero(strip == k)[0][np.argmax(b[strip == k])] for k in range(n_strips) if np.any(strip == k)]
+    if len(lowest) < 3:
+        return 0.0, 0
+    slope, icpt = theilslopes(b[lowest], x[lowest])[:2]
+    on = np.zeros(len(b), bool)
+    for _ in range(2):
+        on = np.abs(b - (icpt + slope * x)) < C.TILT_FLOOR_TOL_R * r_small
+        if on.sum() < C.TILT_MIN_SUPPORT:
+            return 0.0, 0
+        icpt, slope = np.linalg.lstsq(np.column_stack([np.ones(on.sum()), x[on]]), b[on], rcond=None)[0]
+    if np.ptp(x[on]) < C.TILT_MIN_SPAN * (hi - lo):
+        return 0.0, 0
+    return float(math.atan(slope)), int(on.sum())
+
+
+def level(p: np.ndarray, beta: float, centre=(0.0, 0.0)) -> np.ndarray:
+    """Points (or, with centre 0, vectors) of the photo (y down) turned about ``centre`` so
+    that a line of slope angle ``beta`` becomes level; ``-beta`` turns them back."""
+    c, s = math.cos(beta), math.sin(beta)
+    d = np.asarray(p, float) - centre
+    return np.column_stack([d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c]) + centre
 
 
 def _wall(a: np.ndarray, tol: float, side: int) -> tuple[float, bool]:
@@ -1073,9 +1121,18 @@ def detect(
     m_rad, m_tan = lens.magnification(xy_u, grey.shape) if not lens.is_identity else (np.ones(len(xy)), np.ones(len(xy)))
     mag = np.sqrt(m_rad * m_tan)  # apparent radius of the (slightly elliptic) face
     r_u = r_fit / mag
+    # a camera turned about its axis turns the box in the photo: the floor the lowest rods
+    # rest on gives the angle, and the frame is levelled on it (not with a given ROI, which
+    # sets the frame itself: then only a warning)
+    centre = ((grey.shape[1] - 1) / 2.0, (grey.shape[0] - 1) / 2.0)
+    beta = 0.0
     if roi_rect is not None:
         x0, y0, x1, y1 = roi_rect
         inside = (xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1)
+        b_roi, _ = _floor_tilt(xy_u[inside], r_u[inside], r_small, r_max)
+        if abs(math.degrees(b_roi)) >= C.TILT_MIN_DEG:
+            log.warning("the box floor is tilted by %.2f deg in the photo; with a given ROI the frame is not "
+                        "levelled (leave out --roi to level it)", -math.degrees(b_roi))
         corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)
         cu = lens.undistort(corners, grey.shape) if not lens.is_identity else corners
         left, right, bottom = float(cu[:, 0].min()), float(cu[:, 0].max()), float(cu[:, 1].max())
@@ -1085,6 +1142,14 @@ def detect(
         # outer rods; rods inside the walls that touch no other rod (rattlers in a
         # corner) belong too, bolt heads and frame texture outside do not
         inreg = _region_from_rods(xy, r_fit)
+        b_fit, n_floor = _floor_tilt(xy_u[inreg], r_u[inreg], r_small, r_max)
+        if abs(math.degrees(b_fit)) > C.TILT_MAX_DEG:
+            log.warning("the rods' lowest outlines line up at %.1f deg, more than a camera tilt of %g deg; the "
+                        "frame is not levelled: check the photo", -math.degrees(b_fit), C.TILT_MAX_DEG)
+        elif abs(math.degrees(b_fit)) >= C.TILT_MIN_DEG:
+            beta = b_fit
+            xy_u = level(xy_u, beta, centre)
+            log.info("camera tilt %.3f deg (floor of %d rods): frame levelled", -math.degrees(beta), n_floor)
         (left, right, top, bottom), inside_w = _walls(xy_u[inreg], r_u[inreg], r_small)
         out = C.WALL_OUTSIDE_R * r_small
         inside = ((xy_u[:, 0] - r_u > left - out) & (xy_u[:, 0] + r_u < right + out)
@@ -1165,17 +1230,20 @@ def detect(
     origin = np.array([left, bottom])
     xy_m = np.column_stack([(xy_u[:, 0] - origin[0]) / px_per_m, (origin[1] - xy_u[:, 1]) / px_per_m])
     roi_u = np.array([[left, top], [right, top], [right, bottom], [left, bottom]])
+    if beta:
+        roi_u = level(roi_u, -beta, centre)
     roi_poly = lens.distort(roi_u, grey.shape) if not lens.is_identity else roi_u
     t_cls = time.perf_counter()
 
     if markers:
         mdeg, msnr = _markers(flat_raw, xy, r_px)
-        if not lens.is_identity and len(mdeg):
+        if (beta or not lens.is_identity) and len(mdeg):
             # the lens bends directions (radial and tangential magnification differ, up
             # to ~1 deg near the corners at k1 = -0.02): report the physical direction
             a = np.radians(np.nan_to_num(mdeg))
             tip = xy + 0.5 * r_px[:, None] * np.column_stack([np.cos(a), -np.sin(a)])
-            d_u = lens.undistort(tip, grey.shape) - xy_u
+            tip_u = lens.undistort(tip, grey.shape) if not lens.is_identity else tip
+            d_u = (level(tip_u, beta, centre) if beta else tip_u) - xy_u
             mdeg = np.where(np.isfinite(mdeg), np.mod(np.degrees(np.arctan2(-d_u[:, 1], d_u[:, 0])), 360.0), np.nan)
     else:
         mdeg, msnr = np.full(len(xy), np.nan), np.zeros(len(xy))
@@ -1195,6 +1263,7 @@ def detect(
         "n_rods": int(len(r_px)),
         "px_per_cm": px_per_m / 100.0,
         "scale_source": scale_source,
+        "tilt_deg": -math.degrees(beta) if beta else 0.0,
         "channel": chan,
         "class_diameters_cm": [float(d * 100) for d in class_d_m],
         "count_per_class": counts,
@@ -1210,7 +1279,7 @@ def detect(
         xy_px=xy, r_px=r_px, r_px_fit=r_fit, xy_m=xy_m, r_m=r_m, r_m_measured=r_m_meas, size_class=cls.astype(int), marker_deg=mdeg,
         marker_snr=msnr, quality=np.clip(q, 0, 1), inlier_frac=inl, fit_rms_px=rms, class_diameters_m=class_d_m,
         px_per_m=float(px_per_m), origin_px=origin, roi_px=roi_poly, lens_k=(k[0], k[1]), image_shape=tuple(img.shape),
-        channel=chan, scale_source=scale_source, summary=summary,
+        channel=chan, scale_source=scale_source, tilt_deg=summary["tilt_deg"], summary=summary,
     )
 
 

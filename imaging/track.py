@@ -58,6 +58,7 @@ import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Sequence
 
 import cv2
@@ -214,6 +215,10 @@ class Rods:
     lens_k : tuple of float
         Radial lens coefficients ``(k1, k2)`` of :mod:`imaging.lens`.
     ids : ndarray of shape (N,), int
+    tilt_deg : float
+        Angle of the box in the photo [deg, CCW on screen] (``DetectionResult.tilt_deg``):
+        ``dx_m, dy_m`` are turned into the levelled box frame. ``marker_deg`` stays a
+        direction on screen (:func:`rods_from_table` adds the tilt back to a table's).
     """
 
     xy_px: np.ndarray
@@ -223,6 +228,7 @@ class Rods:
     px_per_m: float | None = None
     lens_k: tuple = (0.0, 0.0)
     ids: np.ndarray | None = None
+    tilt_deg: float = 0.0
 
     def __post_init__(self):
         self.xy_px = np.asarray(self.xy_px, float).reshape(-1, 2)
@@ -269,9 +275,51 @@ def detect_rods(image: np.ndarray, **detect_kwargs) -> tuple[Rods, object]:
 
 
 def rods_from_detection(det) -> Rods:
-    """:class:`Rods` from an :class:`imaging.detect.DetectionResult`."""
-    return Rods(xy_px=det.xy_px, r_px=det.r_px, marker_deg=det.marker_deg, size_class=det.size_class,
-                px_per_m=float(det.px_per_m), lens_k=tuple(det.lens_k))
+    """:class:`Rods` from an :class:`imaging.detect.DetectionResult` (markers back on screen)."""
+    return Rods(xy_px=det.xy_px, r_px=det.r_px, marker_deg=det.marker_deg + det.tilt_deg, size_class=det.size_class,
+                px_per_m=float(det.px_per_m), lens_k=tuple(det.lens_k), tilt_deg=float(det.tilt_deg))
+
+
+def rods_from_table(particles_csv, lens_k=(0.0, 0.0), px_per_m: float | None = None) -> Rods:
+    """:class:`Rods` from a particles CSV of ``rodshear detect``, with the scale (unless
+    ``px_per_m`` is given) and the tilt of its summary (:func:`particles_frame`); the
+    table's markers, in the levelled frame, are turned back onto the screen."""
+    import csv
+
+    path = Path(particles_csv)
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+    except OSError as exc:
+        raise ImagingError(f"cannot read particles file {path}: {exc.strerror or exc}") from None
+    need = ("x_px", "y_px", "r_px")
+    if not rows or any(k not in rows[0] for k in need):
+        raise ImagingError(f"{path} is not a particles CSV (needs columns {', '.join(need)}); write it with rodshear detect")
+
+    def col(name, default=np.nan):
+        return np.array([float(r[name]) if r.get(name, "") not in ("", None) else default for r in rows])
+
+    ppm, tilt = particles_frame(path)
+    ids = col("id", 0).astype(int) if "id" in rows[0] else None
+    sc = col("size_class", 0).astype(int) if "size_class" in rows[0] else None
+    k = tuple(float(v) for v in lens_k) + (0.0,) * (2 - len(lens_k))
+    return Rods(xy_px=np.column_stack([col("x_px"), col("y_px")]), r_px=col("r_px"),
+                marker_deg=col("marker_deg") + tilt if "marker_deg" in rows[0] else None, size_class=sc, ids=ids,
+                px_per_m=px_per_m if px_per_m is not None else ppm, lens_k=k[:2], tilt_deg=tilt)
+
+
+def particles_frame(particles_csv) -> tuple[float | None, float]:
+    """Scale [px/m] (None if not recorded) and tilt [deg] of the detection that wrote a
+    particles CSV, from the ``<stem>.summary.json`` beside it; (None, 0) without one."""
+    import json
+
+    path = Path(particles_csv)
+    summary = path.with_name(path.stem + ".summary.json")
+    if not summary.is_file():
+        return None, 0.0
+    s = json.loads(summary.read_text())
+    ppm = float(s["px_per_m"]) if "px_per_m" in s else float(s["px_per_cm"]) * 100.0 if "px_per_cm" in s else None
+    return ppm, float(s.get("tilt_deg", 0.0))
 
 
 def _read_markers(grey: np.ndarray, xy_px: np.ndarray, r_px: np.ndarray) -> np.ndarray:
@@ -1580,7 +1628,12 @@ def _physical(rods: Rods, xy1: np.ndarray, shape) -> np.ndarray:
     u1 = np.full_like(xy1, np.nan)
     if fin.any():
         u1[fin] = xy1[fin] if lens.is_identity else lens.undistort(xy1[fin], shape)
-    return np.column_stack([(u1[:, 0] - u0[:, 0]) / rods.px_per_m, -(u1[:, 1] - u0[:, 1]) / rods.px_per_m])
+    d = u1 - u0
+    if rods.tilt_deg:
+        from imaging.detect import level
+
+        d = level(d, -math.radians(rods.tilt_deg))
+    return np.column_stack([d[:, 0] / rods.px_per_m, -d[:, 1] / rods.px_per_m])
 
 
 def _check_scale(before, after, rods: Rods, res: TrackResult) -> None:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from pathlib import Path
 
 from imaging.errors import ImagingError
@@ -34,34 +35,9 @@ def add_arguments(p) -> None:
     add_config_arguments(p)
 
 
-def _read_particles(path):
-    import csv
-
-    import numpy as np
-
-    from imaging.track import Rods
-
-    try:
-        with open(path, newline="", encoding="utf-8") as fh:
-            rows = list(csv.DictReader(fh))
-    except OSError as exc:
-        raise ImagingError(f"cannot read particles file {path}: {exc.strerror or exc}") from None
-    need = ("x_px", "y_px", "r_px")
-    if not rows or any(k not in rows[0] for k in need):
-        raise ImagingError(f"{path} is not a particles CSV (needs columns {', '.join(need)}); write it with rodshear detect")
-
-    def col(name, default=np.nan):
-        return np.array([float(r[name]) if r.get(name, "") not in ("", None) else default for r in rows])
-
-    ids = col("id", 0).astype(int) if "id" in rows[0] else None
-    sc = col("size_class", 0).astype(int) if "size_class" in rows[0] else None
-    return Rods(xy_px=np.column_stack([col("x_px"), col("y_px")]), r_px=col("r_px"),
-                marker_deg=col("marker_deg") if "marker_deg" in rows[0] else None, size_class=sc, ids=ids)
-
-
 def run(args) -> int:
     from imaging.io import read_image, write_csv_atomic
-    from imaging.track import SERIES_COLUMNS, TRACK_COLUMNS, detect_rods, track_series
+    from imaging.track import SERIES_COLUMNS, TRACK_COLUMNS, detect_rods, rods_from_table, track_series
     from pipeline.case import load_config
 
     cfg = load_config(args.meta, args.set)
@@ -85,17 +61,17 @@ def run(args) -> int:
         shifts_m = [d["x_m"] for d in during]
     before = read_image(args.before)
     if args.particles:
-        rods = _read_particles(args.particles)
-        if px_per_cm is not None:
-            rods.px_per_m = px_per_cm * 100.0
-        rods.lens_k = tuple(img_cfg["distortion"]) + (0.0,) * (2 - len(img_cfg["distortion"]))
+        rods = rods_from_table(args.particles, lens_k=img_cfg["distortion"],
+                               px_per_m=px_per_cm * 100.0 if px_per_cm is not None else None)
     else:
         rods, _det = detect_rods(before, px_per_cm=px_per_cm, diameters_cm=img_cfg["diameters_cm"],
                                  free_sizes=img_cfg["free_sizes"], distortion=img_cfg["distortion"],
                                  roi_px=img_cfg["roi_px"], box_width_m=cfg["apparatus"]["width_m"])
     images = [read_image(a) for a in afters]
     ppm = rods.px_per_m
-    priors = [None if (s is None or ppm is None) else (s * ppm, 0.0) for s in shifts_m]
+    # the box's x axis on screen (y down), turned by the tilt the frame was levelled by
+    ex, ey = math.cos(math.radians(rods.tilt_deg)), -math.sin(math.radians(rods.tilt_deg))
+    priors = [None if (s is None or ppm is None) else (s * ppm * ex, s * ppm * ey) for s in shifts_m]
     with progress_bar("track", len(images), "photos", enabled=not args.quiet) as bar:
         results = track_series(before, images, rods, shift_priors_px=priors, max_rot_deg=args.max_rot_deg,
                                progress=lambda k: bar.to(k + 1))

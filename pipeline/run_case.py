@@ -447,7 +447,7 @@ def _detect(image, cfg: dict, folder: Path) -> dict:
 def _track(photo_before: Path, photos: list[Path], during: list[dict], particles: Path, cfg: dict,
            folder: Path) -> dict:
     from imaging.io import read_image
-    from imaging.track import Rods, track_series
+    from imaging.track import rods_from_table, track_series
 
     before = read_image(photo_before)
     afters = []
@@ -457,14 +457,7 @@ def _track(photo_before: Path, photos: list[Path], during: list[dict], particles
             raise ImagingError(f"photo {p.name} is {img.shape[1]}x{img.shape[0]} px but the photo before shearing is "
                                f"{before.shape[1]}x{before.shape[0]} px; use photos from the same camera set-up")
         afters.append(img)
-    table = np.genfromtxt(particles, delimiter=",", names=True, dtype=None, encoding="utf-8",
-                          missing_values="", filling_values=np.nan)
-    table = np.atleast_1d(table)
-    px_per_m = _px_per_m(particles)
-    rods = Rods(xy_px=np.column_stack([table["x_px"], table["y_px"]]).astype(float), r_px=table["r_px"].astype(float),
-                marker_deg=np.asarray(table["marker_deg"], dtype=float), size_class=table["size_class"].astype(int),
-                px_per_m=px_per_m, lens_k=tuple(cfg["imaging"]["distortion"][:2]) if cfg["imaging"]["distortion"] else (0.0, 0.0),
-                ids=table["id"].astype(int))
+    rods = rods_from_table(particles, lens_k=cfg["imaging"]["distortion"][:2])
     results = track_series(before, afters, rods)
     photos_info = []
     for p, d, res in zip(photos, during, results):
@@ -473,17 +466,6 @@ def _track(photo_before: Path, photos: list[Path], during: list[dict], particles
         photos_info.append({"file": p.name, "x_m": d["x_m"], "rods": len(res), "linked": linked,
                             "linked_share": linked / max(1, len(res))})
     return {"photos": photos_info}
-
-
-def _px_per_m(particles: Path) -> float | None:
-    summary = particles.with_name("particles.summary.json")
-    if summary.is_file():
-        s = json.loads(summary.read_text())
-        if "px_per_m" in s:
-            return float(s["px_per_m"])
-        if "px_per_cm" in s:
-            return float(s["px_per_cm"]) * 100.0
-    return None
 
 
 def _compare(out: Path, tag: str, during: list[dict], folder: Path) -> dict:

@@ -240,3 +240,39 @@ def test_read_image_by_content(tmp_path):
     rgba = np.dstack([rgb, np.full((20, 30), 255, np.uint8)])
     cv2.imwrite(str(tmp_path / "a.png"), cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA))
     assert read_image(tmp_path / "a.png").shape == (20, 30, 3)
+
+
+def _turned(image: np.ndarray, deg: float) -> np.ndarray:
+    """The photo of a camera turned by -deg about its axis: the box turns by deg, CCW on screen."""
+    import cv2
+
+    h, w = image.shape[:2]
+    m = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), deg, 1.0)
+    return cv2.warpAffine(image, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+@pytest.mark.parametrize("deg", [1.5, -2.5])
+def test_a_tilted_photo_is_levelled_on_the_floor(packing, deg):
+    """A camera turned by a degree or two turns the box in the photo; the frame is levelled
+    on the floor the lowest rods rest on, so positions and markers stay as accurate as in
+    an upright photo (untilted: median 38 um, max 91 um; the old frame, at 1 deg, was off
+    by up to 2.2 mm and lost rods)."""
+    pk, marker = packing
+    rr = _render(packing, 30.0, distortion=(0.0, 0.0))
+    img = _turned(rr.image, deg)
+    truth = np.column_stack([rr.truth["x_m"], rr.truth["y_m"]])
+    for kw in ({"px_per_cm": 30.0}, {}):        # given scale; scale from the box width
+        res = detect(img, **kw)
+        assert res.tilt_deg == pytest.approx(deg, abs=0.05)
+        assert res.summary["tilt_deg"] == res.tilt_deg
+        assert len(res) == len(pk.r_m)
+        from scipy.spatial import cKDTree
+
+        d, j = cKDTree(res.xy_m).query(truth)
+        assert np.median(d) < 60e-6 and d.max() < 150e-6, (np.median(d), d.max())
+        dm = np.abs((res.marker_deg[j] - rr.truth["marker_deg"] + 180.0) % 360.0 - 180.0)
+        assert np.nanmedian(dm) < 1.0
+        assert res.px_per_m / 100.0 == pytest.approx(30.0, rel=2e-3)
+    upright = detect(rr.image, px_per_cm=30.0)
+    assert upright.tilt_deg == 0.0 and "tilted" not in upright.summary_text()
+    assert f"{deg:+.3f}"[:3] in res.summary_text()

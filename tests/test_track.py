@@ -318,3 +318,49 @@ def test_dem_shear_links_rods_moving_unlike_their_neighbours(dem_case):
         odd = np.unique(np.concatenate([i[unlike], j[unlike]]))
         assert len(odd) >= 10
         assert ok[odd].mean() >= 0.95
+
+
+def test_a_tilted_camera_gives_displacements_in_the_box_frame(tmp_path):
+    """Both photos taken by a camera turned by 2 deg: the detection levels the frame and the
+    tracks come out in the box's axes (not levelled, the lower half's 4 mm along +x would
+    have 0.14 mm across it); rods read back from the particles table (markers turned back onto the screen) track the same."""
+    import cv2
+
+    from imaging.track import rods_from_table
+
+    pair = shear_step_pair(2, 30.0, 0.004, options={"distortion": (0.0, 0.0)})
+
+    def turned(image):
+        h, w = image.shape[:2]
+        m = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), 2.0, 1.0)
+        return cv2.warpAffine(image, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+    b, a = turned(pair.before.image), turned(pair.after.image)
+    rods, det = detect_rods(b, px_per_cm=30.0)
+    assert det.tilt_deg == pytest.approx(2.0, abs=0.05) and rods.tilt_deg == det.tilt_deg
+    res = track(b, a, rods)
+    ok = res.linked
+    assert ok.mean() > 0.97
+    ppm = pair.before.px_per_m
+    lower = ok & (det.xy_m[:, 1] < 0.03)           # rods of the lower half, well below the plane
+    assert lower.sum() > 50
+    assert np.median(res.d_m[lower, 0]) == pytest.approx(pair.shift_m, rel=0.02)
+    # every rod against the truth (matched by position in the box frame): displacements in
+    # the box's axes, rotations unchanged by the camera's turn
+    from scipy.spatial import cKDTree
+
+    truth_xy = np.column_stack([pair.before.truth["x_m"], pair.before.truth["y_m"]])
+    dist, j = cKDTree(truth_xy).query(det.xy_m)
+    assert dist.max() < 2e-4
+    d_true = np.column_stack([pair.d_px[j, 0], -pair.d_px[j, 1]]) / ppm
+    err = np.hypot(*(res.d_m[ok] - d_true[ok]).T)
+    assert np.median(err) < 30e-6 and np.percentile(err, 95) < 100e-6, (np.median(err), np.percentile(err, 95))
+    assert np.median(np.abs(res.dtheta_deg[ok] - pair.dtheta_deg[j[ok]])) < 0.5
+    det.write_outputs(tmp_path / "particles.csv")
+    from_table = rods_from_table(tmp_path / "particles.csv")
+    assert from_table.tilt_deg == pytest.approx(det.tilt_deg) and from_table.px_per_m == pytest.approx(det.px_per_m)
+    assert np.allclose(from_table.marker_deg, rods.marker_deg, atol=1e-3, equal_nan=True)
+    res_t = track(b, a, from_table)
+    assert np.array_equal(res_t.linked, res.linked)
+    assert np.allclose(res_t.d_m[ok], res.d_m[ok], atol=1e-7)
+    assert np.allclose(res_t.dtheta_deg[ok], res.dtheta_deg[ok], atol=0.05)
