@@ -428,6 +428,16 @@ class Simulation:
                 raise BlowUpError(
                     f"DEM blew up at t={self._state.time:.6g} s (step {self._state.step}): a disc moved more than "
                     f"{config.BLOWUP_STEP_FRACTION} r_min in one step; reduce dt (now {self.dt:.3g} s) or check overlaps")
+            free = self.BI[:, 0] == MOTION_CODES[MOTION_FREE]
+            speed2 = self.BV[:, 0] ** 2 + self.BV[:, 1] ** 2
+            if np.any(free & (speed2 > self._vmax2)):
+                # a free body this fast has been thrown off the discs or is falling through
+                # them: as much a blow-up as a disc this fast
+                b = int(np.argmax(np.where(free, speed2, -1.0)))
+                raise BlowUpError(
+                    f"DEM blew up at t={self._state.time:.6g} s (step {self._state.step}): the {self.body_names[b]} "
+                    f"moves at {math.sqrt(speed2[b]):.3g} m/s, more than {config.BLOWUP_STEP_FRACTION} r_min per step; "
+                    "it has been thrown off the rods or fell through them: check the initial overlaps and positions")
             if status == 1:
                 self._rebuild()
             for e, f in cbs:

@@ -54,6 +54,12 @@ PLATE_SPEED = 1e-4
 #: pore hides in the mean unbalanced force (a rod falls at g * 0.5 ms = 5 mm/s within one
 #: check interval, so 1 mm/s means nothing is falling).
 MAX_DISC_SPEED = 1e-3
+#: The plate has left the specimen (thrown off it, or fallen through rods pushed through
+#: each other or out of the box) when it is this fraction of the specimen's height below
+#: where it started (settling compacts a specimen by a few %), or this many large-rod
+#: diameters above: settling stops there instead of running to its time limit.
+PLATE_MAX_DROP_FRAC = 0.25
+PLATE_MAX_RISE_D = 2.0
 #: Longest gravity-only phase, s: long enough for rods to fall through digitisation gaps
 #: (a 0.1 mm gap takes 4.5 ms at g) but not waiting for a rod rolling on a gentle slope,
 #: which the model (no rolling resistance) lets roll until the surcharge jams it.
@@ -322,6 +328,9 @@ def settle(xy_m, r_m, app: Apparatus, law: ContactLaw, *, surcharge_Pa: float = 
     key = _settle_key(state, law, sim.dt, threads, surcharge_Pa, unbalanced_tol, max_time_s, ramp_time_s, gravity)
     checks_per_checkpoint = max(1, int(math.ceil(checkpoint_particle_steps / (state.discs.n * n_check))))
     n_checks = 0
+    plate_y0 = float(sim.body_pose(plate)[0][1])
+    height0 = float(np.max(state.discs.xy[:, 1] + r))
+    escaped = None
     if checkpoint is not None:
         checkpoint = Path(checkpoint)
         loaded = None
@@ -334,6 +343,7 @@ def settle(xy_m, r_m, app: Apparatus, law: ContactLaw, *, surcharge_Pa: float = 
         else:
             meta = loaded.metadata
             ramp_start, vmax, n_checks = meta["ramp_start"], meta["vmax"], meta["n_checks"]
+            plate_y0, height0 = meta.get("plate_y0", plate_y0), meta.get("height0", height0)
             history = [tuple(h) for h in meta["history"]]
             sim = Simulation(loaded.state, law, gravity=g, dt=dt, threads=threads)
             log.info("settling resumes from %s at t = %.4g s", checkpoint, sim.time)
@@ -357,6 +367,14 @@ def settle(xy_m, r_m, app: Apparatus, law: ContactLaw, *, surcharge_Pa: float = 
         history.append((sim.time, f, ratio, plate_ratio, plate_speed, speed))
         if progress is not None:
             progress(min(1.0, sim.time / max_time_s))
+        y_plate = float(sim.body_pose(plate)[0][1])
+        if plate_y0 - y_plate > PLATE_MAX_DROP_FRAC * height0 or y_plate - plate_y0 > PLATE_MAX_RISE_D * 2 * r.max():
+            way = f"fell by {(plate_y0 - y_plate) * 1e3:.3g}" if y_plate < plate_y0 else f"rose by {(y_plate - plate_y0) * 1e3:.3g}"
+            escaped = (f"the plate left the specimen at t = {sim.time:.3g} s: it {way} mm (the specimen is "
+                       f"{height0 * 1e3:.3g} mm high) and moves at {plate_speed:.3g} m/s; rods were pushed through "
+                       "each other or out of the box: check the particle table (its overlaps, rods outside the "
+                       "box, a tilted photo)")
+            break
         at_rest = (ratio <= unbalanced_tol and plate_ratio <= PLATE_FORCE_RATIO and plate_speed < PLATE_SPEED
                    and speed < MAX_DISC_SPEED)
         if ramp_start is None and (at_rest or sim.time >= GRAVITY_PHASE_MAX_S):
@@ -367,7 +385,7 @@ def settle(xy_m, r_m, app: Apparatus, law: ContactLaw, *, surcharge_Pa: float = 
         n_checks += 1
         if checkpoint is not None and n_checks % checks_per_checkpoint == 0:
             meta = {"tag": CHECKPOINT_TAG, "key": key, "ramp_start": ramp_start, "vmax": vmax, "n_checks": n_checks,
-                    "history": [list(h) for h in history]}
+                    "plate_y0": plate_y0, "height0": height0, "history": [list(h) for h in history]}
             dem_io.save_checkpoint(checkpoint, sim.state, law=law, metadata=meta)
             # continue from the saved state, exactly as a resumed run does (same lists, same sums)
             sim = Simulation(dem_io.read_state_file(checkpoint).state, law, gravity=g, dt=dt, threads=threads)
@@ -397,6 +415,9 @@ def settle(xy_m, r_m, app: Apparatus, law: ContactLaw, *, surcharge_Pa: float = 
         "history": history,
     }
     report.update(packing_report(final, sim, app))
+    if escaped is not None:
+        report["escaped"] = escaped
+        raise SettleError(escaped, final, report)
     if not converged:
         raise SettleError(
             f"settling did not reach equilibrium in {max_time_s:g} s of simulated time (unbalanced ratio {ratio:.2e} "

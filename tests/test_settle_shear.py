@@ -274,6 +274,41 @@ def test_blow_up_stops_and_saves_the_state(app, truth, tmp_path):
     assert (tmp_path / "blowup_state.npz").exists()
 
 
+def test_a_plate_thrown_off_is_a_blow_up(app, truth, tmp_path):
+    """A free body as fast as a blown-up disc (here the plate, shot upwards at 0.07 r_min per
+    step) stops the run like one; it had flown off and the test had gone on without it."""
+    xy, r = truth
+    law = paper_law(16.0)
+    state = settle(xy, r, app, law, max_time_s=0.5).state
+    state.bodies[state.body_index("plate")].velocity = np.array([0.0, 1.0e3])
+    with pytest.raises(BlowUpError, match="the plate moves at 1e\\+03 m/s") as err:
+        ShearTest(state, app, law, tmp_path, rate=0.02, x_max=0.001, record_every=5e-5).run()
+    assert "thrown off the rods or fell through them" in str(err.value)
+    assert (tmp_path / "blowup_state.npz").exists()
+
+
+def test_settling_stops_when_the_plate_leaves_the_specimen(app, truth, monkeypatch):
+    """A plate thrown off the rods at the start (as rods pushed through each other threw it,
+    from the table of a photo turned by 1.5 deg, which ran 19 minutes to its time limit):
+    settling stops within a few checks and says so."""
+    import dem.settle as ds
+    from dem.settle import SettleError
+
+    xy, r = truth
+    built = ds.build_specimen
+
+    def thrown(*args, **kw):
+        state, info = built(*args, **kw)
+        state.bodies[state.body_index("plate")].velocity = np.array([0.0, 20.0])
+        return state, info
+
+    monkeypatch.setattr(ds, "build_specimen", thrown)
+    with pytest.raises(SettleError, match="the plate left the specimen at t = ") as err:
+        settle(xy, r, app, paper_law(16.0), max_time_s=0.05)
+    assert "rose by" in str(err.value) and "\n" not in str(err.value)
+    assert err.value.report["time_s"] < 0.005 and err.value.state is not None
+
+
 # ------------------------------------------------------------------ command line
 def _table(path, xy, r, cls=None):
     cls = np.zeros(len(r), int) if cls is None else cls
