@@ -184,6 +184,15 @@ WALL_DULL_FACE_FRAC = 0.85
 #: the specimen is the union of graph components holding at least this fraction of rods
 REGION_MIN_FRAC = 0.05
 
+# --- sharpness ---------------------------------------------------------------------------
+#: a photo is warned about as unsharp when the median rod has fewer than this fraction of
+#: its edge rays agreeing with its fitted circle. Measured: sharp renderer photos at 20, 30
+#: and 60 px/cm 0.86, 0.92, 0.96 and the sample photo 0.96, all rods found; blurred ones
+#: that still find every rod 0.83-0.94; blurred ones that lose rods 0.59-0.79 (the sample
+#: photo at a 2 px blur 0.75 and 1 rod lost, at 2.5 px 0.68 and 20 lost; 30 px/cm at 1.5 px
+#: 0.76 and 2 lost); real photos of rods and discs 0.87-0.99
+UNSHARP_INLIER_FRAC = 0.80
+
 # --- camera tilt -------------------------------------------------------------------------
 #: the floor is the line the lowest rods' outlines rest on: rods within this many small
 #: radii of it support it (a straight-line fit through their lowest points)

@@ -692,6 +692,7 @@ def format_summary(s: dict) -> str:
             f"gap median {g['median_gap_px']:.3f} px, rms |gap| {g['rms_gap_px']:.3f} px = {g['rms_gap_m'] * 1e3:.4f} mm"
         )
     lines.append(f"markers read: {s.get('n_markers', 0)} of {s.get('n_rods', 0)}")
+    lines += [f"warning: {w}" for w in s.get("warnings", [])]
     return "\n".join(lines)
 
 
@@ -1254,8 +1255,17 @@ def detect(
     arrays = [xy, r_px, r_fit, xy_m, r_m, r_m_meas, cls, mdeg, msnr, q, inl, rms]
     xy, r_px, r_fit, xy_m, r_m, r_m_meas, cls, mdeg, msnr, q, inl, rms = (a[order] for a in arrays)
     gaps = _neighbour_gaps(xy_m, r_m, px_per_m)
+    warnings = []
     if nominal and px_per_cm is not None:
-        _check_overlaps(gaps, xy_m, r_m, px_per_m)
+        warnings.append(_check_overlaps(gaps, xy_m, r_m, px_per_m))
+    sharp = float(np.median(inl)) if len(inl) else 1.0
+    if sharp < C.UNSHARP_INLIER_FRAC:
+        warnings.append(f"the rod outlines are unsharp (a median {100 * sharp:.0f} % of the edge rays agree with each "
+                        "fitted circle; sharp photos give 86-99 %): blur makes detection miss rods, so some may be "
+                        "missing; check the overlay, or use a sharper photo")
+    warnings = [w for w in warnings if w]
+    for w in warnings:
+        log.warning("%s", w)
     n_cls = len(class_d_m)
     counts = [int(np.sum(cls == c)) for c in range(n_cls)]
     mass = np.array([np.sum(r_m[cls == c] ** 2) for c in range(n_cls)], float)
@@ -1271,6 +1281,8 @@ def detect(
         "mass_ratio": [float(m / mass.sum()) for m in mass] if mass.sum() > 0 else [],
         "neighbour_gaps": gaps,
         "n_markers": int(np.sum(np.isfinite(mdeg))),
+        "edge_agreement_median": sharp,
+        "warnings": warnings,
         "seconds": {"setup": t_setup - t0, "fit": t_fit - t_setup, "classify": t_cls - t_fit, "markers": t_mk - t_cls,
                     "total": time.perf_counter() - t0},
     }
@@ -1310,22 +1322,23 @@ def _check_scale_by_sizes(r_seen_px: np.ndarray, px_per_cm: float, d_nom_cm: np.
         )
 
 
-def _check_overlaps(gaps: dict, xy_m: np.ndarray, r_m: np.ndarray, px_per_m: float):
+def _check_overlaps(gaps: dict, xy_m: np.ndarray, r_m: np.ndarray, px_per_m: float) -> str | None:
     """Refuse a given scale at which neighbouring rods of nominal size overlap deeply.
 
     The scale the rods' contacts imply is the median over rods of the centre distance
-    to the nearest neighbour (in px) over the two nominal radii.
+    to the nearest neighbour (in px) over the two nominal radii. Returns a warning where
+    the rods stand apart (possible in a loose specimen), else None.
     """
     if len(r_m) < 2:
-        return
+        return None
     dist, idx = cKDTree(xy_m).query(xy_m, k=2)
     implied = np.median(dist[:, 1] * px_per_m / (r_m + r_m[idx[:, 1]])) / 100.0
     if not gaps or gaps["median_gap_m"] >= -C.SCALE_MAX_MEDIAN_OVERLAP_R * float(np.min(r_m)):
         if implied > (1.0 + C.SCALE_APART_WARN) * px_per_m / 100.0:
             # gaps are possible (a loose specimen), overlaps are not: only a warning
-            log.warning("at %.3g px/cm the rods stand apart from their nearest neighbours; if the specimen is "
-                        "dense, its contacts give ~%.3g px/cm: check the scale", px_per_m / 100.0, implied)
-        return
+            return (f"at {px_per_m / 100.0:.3g} px/cm the rods stand apart from their nearest neighbours; if the "
+                    f"specimen is dense, its contacts give ~{implied:.3g} px/cm: check the scale")
+        return None
     raise ImagingError(
         f"at {px_per_m / 100:.3g} px/cm neighbouring rods overlap by {-gaps['median_gap_m'] * 1000:.2g} mm "
         f"(median): the scale is too large (the rods' contacts give ~{implied:.3g} px/cm); check --px-per-cm "

@@ -165,6 +165,7 @@ def _run_chain(case: Path, cfg: dict, out: Path, photo_before: Path, during: lis
     stages.append(run_stage("detect", out / "detect", [photo_before], img_cfg, do_detect, force,
                             outputs=["particles.csv"]))
     particles = out / "detect" / "particles.csv"
+    warnings += [f"photo {photo_before.name}: {w}" for w in (stages[-1].value or {}).get("warnings", [])]
 
     # ---- model stages, per friction angle (in parallel processes, one per angle and core)
     phis = friction_angles(cfg)

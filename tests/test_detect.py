@@ -276,3 +276,19 @@ def test_a_tilted_photo_is_levelled_on_the_floor(packing, deg):
     upright = detect(rr.image, px_per_cm=30.0)
     assert upright.tilt_deg == 0.0 and "tilted" not in upright.summary_text()
     assert f"{deg:+.3f}"[:3] in res.summary_text()
+
+
+def test_an_unsharp_photo_is_warned_about(photo30, caplog):
+    """Blur loses rods with no other sign (this photo blurred by 2 px: ~280 of 327 found): the
+    median agreement of the edge rays with the fitted circles says so; a sharp photo passes."""
+    import cv2
+
+    sharp = detect(photo30.image, px_per_cm=30.0, distortion=photo30.lens.k)
+    assert sharp.summary["warnings"] == [] and sharp.summary["edge_agreement_median"] > 0.85
+    with caplog.at_level(logging.WARNING, logger="imaging.detect"):
+        res = detect(cv2.GaussianBlur(photo30.image, (0, 0), 2.0), px_per_cm=30.0, distortion=photo30.lens.k)
+    assert len(res) < 0.95 * len(photo30.truth["x_px"])           # rods are lost ...
+    assert res.summary["edge_agreement_median"] < 0.8
+    assert [w for w in res.summary["warnings"] if w.startswith("the rod outlines are unsharp")]   # ... and said so
+    assert any("unsharp" in r.getMessage() for r in caplog.records)
+    assert "warning: the rod outlines are unsharp" in res.summary_text()
