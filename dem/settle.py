@@ -371,9 +371,9 @@ def settle(xy_m, r_m, app: Apparatus, law: ContactLaw, *, surcharge_Pa: float = 
         if plate_y0 - y_plate > PLATE_MAX_DROP_FRAC * height0 or y_plate - plate_y0 > PLATE_MAX_RISE_D * 2 * r.max():
             way = f"fell by {(plate_y0 - y_plate) * 1e3:.3g}" if y_plate < plate_y0 else f"rose by {(y_plate - plate_y0) * 1e3:.3g}"
             escaped = (f"the plate left the specimen at t = {sim.time:.3g} s: it {way} mm (the specimen is "
-                       f"{height0 * 1e3:.3g} mm high) and moves at {plate_speed:.3g} m/s; rods were pushed through "
-                       "each other or out of the box: check the particle table (its overlaps, rods outside the "
-                       "box, a tilted photo)")
+                       f"{height0 * 1e3:.3g} mm high) and moves at {plate_speed:.3g} m/s; the specimen collapsed, or rods "
+                       "were pushed through each other or out of the box: check the particle table (rods that do "
+                       "not fill the box's width, overlaps, rods outside the box, a tilted photo)")
             break
         at_rest = (ratio <= unbalanced_tol and plate_ratio <= PLATE_FORCE_RATIO and plate_speed < PLATE_SPEED
                    and speed < MAX_DISC_SPEED)

@@ -31,6 +31,10 @@ log = logging.getLogger(__name__)
 REQUIRED_COLUMNS = ("x_m", "y_m", "r_m", "size_class")
 #: Checkpoint of a long settling run in its stage folder (resumed by the next run of the stage).
 SETTLE_CHECKPOINT = "checkpoint.npz"
+#: a specimen whose rods span less than this fraction of the box width is warned about: the
+#: rods of a photographed specimen fill its box (the sample photo turned to portrait gives
+#: 45 %: a specimen 9 cm wide and 19.6 cm high in the 20 cm box)
+MIN_SPAN_OF_WIDTH = 0.8
 #: Room above the specimen in the upper half when its height is not given, m.
 UPPER_MARGIN_M = 0.02
 
@@ -62,6 +66,19 @@ def read_particle_table(path) -> dict[str, np.ndarray]:
             raise DEMError(f"{path}: column {c} has empty or non-numeric entries")
     out["size_class"] = out["size_class"].astype(np.int64)
     return out
+
+
+def span_warning(table: dict, width_m: float) -> str | None:
+    """A warning when the rods of a particle table span less than :data:`MIN_SPAN_OF_WIDTH`
+    of the box width (a photo turned by 90 deg, a crop, a wrong scale or box width), else None."""
+    x, r = np.asarray(table["x_m"], float), np.asarray(table["r_m"], float)
+    if x.size == 0 or not width_m > 0:
+        return None
+    span = float(np.max(x + r) - np.min(x - r))
+    if span >= MIN_SPAN_OF_WIDTH * width_m:
+        return None
+    return (f"the rods span only {span * 100:.3g} cm of the box's {width_m * 100:.3g} cm width ({span / width_m:.0%}): "
+            "a photo turned by 90 deg, a crop, or a wrong scale or apparatus.width_m puts them so; check them")
 
 
 def contact_law(cfg: dict, phi_mu_deg: float | None = None) -> ContactLaw:
@@ -119,6 +136,9 @@ def run_settle(particles_csv, out_dir, cfg: dict, progress=None) -> dict:
     t0 = time.perf_counter()
     cfg = resolve_threads(cfg)
     table = read_particle_table(particles_csv)
+    narrow = span_warning(table, cfg["apparatus"]["width_m"])
+    if narrow:
+        log.warning("%s", narrow)
     r = model_radii(table, cfg)
     xy = np.column_stack([table["x_m"], table["y_m"]])
     app = apparatus(cfg, specimen_top_m=float(np.max(xy[:, 1] + r)))

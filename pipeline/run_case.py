@@ -152,6 +152,7 @@ def _run_chain(case: Path, cfg: dict, out: Path, photo_before: Path, during: lis
                bars, t0: float) -> dict:
     """The stages of :func:`run_case`, in its held output folder."""
     from imaging.io import read_image
+    from pipeline.model_stages import read_particle_table, span_warning
 
     stages: list[StageResult] = []
     warnings: list[str] = []
@@ -166,6 +167,9 @@ def _run_chain(case: Path, cfg: dict, out: Path, photo_before: Path, during: lis
                             outputs=["particles.csv"]))
     particles = out / "detect" / "particles.csv"
     warnings += [f"photo {photo_before.name}: {w}" for w in (stages[-1].value or {}).get("warnings", [])]
+    narrow = span_warning(read_particle_table(particles), cfg["apparatus"]["width_m"])
+    if narrow:
+        warnings.append(f"photo {photo_before.name}: {narrow}")
 
     # ---- model stages, per friction angle (in parallel processes, one per angle and core)
     phis = friction_angles(cfg)

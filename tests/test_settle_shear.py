@@ -7,7 +7,9 @@ surcharge; digitisation-like errors are added to it as a photo would carry them.
 from __future__ import annotations
 
 import json
+import logging
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -307,6 +309,31 @@ def test_settling_stops_when_the_plate_leaves_the_specimen(app, truth, monkeypat
         settle(xy, r, app, paper_law(16.0), max_time_s=0.05)
     assert "rose by" in str(err.value) and "\n" not in str(err.value)
     assert err.value.report["time_s"] < 0.005 and err.value.state is not None
+
+
+def test_a_portrait_photo_is_warned_about_and_its_collapse_stopped(tmp_path, capsys, caplog):
+    """The sample photo turned to portrait gives a specimen 9 cm wide and 19.6 cm high: settling
+    warns that it does not fill the 20 cm box, and stops when the column collapses (the plate
+    falls by a quarter of its height) instead of running to its time limit."""
+    import cv2
+
+    from pipeline.model_stages import span_warning
+
+    case = Path(__file__).resolve().parents[1] / "sample_images" / "case1"
+    photo = tmp_path / "portrait.png"
+    cv2.imwrite(str(photo), cv2.rotate(cv2.imread(str(case / "before.jpg")), cv2.ROTATE_90_CLOCKWISE))
+    particles = tmp_path / "particles.csv"
+    assert main(["detect", str(photo), "-o", str(particles), "--meta", str(case / "case.toml")]) == 0
+    capsys.readouterr()
+    with caplog.at_level(logging.WARNING, logger="pipeline.model_stages"):
+        code = main(["settle", str(particles), "-o", str(tmp_path / "settle"), "--meta", str(case / "case.toml"),
+                     "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert any("the rods span only 9.34 cm of the box's 20 cm width (47%)" in r.getMessage() for r in caplog.records)
+    assert "rodshear settle: error: the plate left the specimen at t = " in err and "fell by" in err
+    assert "do not fill the box's width" in err
+    assert span_warning({"x_m": np.array([0.01, 0.19]), "r_m": np.array([0.005, 0.005])}, 0.2) is None
 
 
 # ------------------------------------------------------------------ command line
