@@ -749,7 +749,6 @@ def _floor_tilt(xy_u: np.ndarray, r_u: np.ndarray, r_small: float, r_max: float)
     if len(lowest) < 3:
         return 0.0, 0
     slope, icpt = theilslopes(b[lowest], x[lowest])[:2]
-    on = np.zeros(len(b), bool)
     for _ in range(2):
         on = np.abs(b - (icpt + slope * x)) < C.TILT_FLOOR_TOL_R * r_small
         if on.sum() < C.TILT_MIN_SUPPORT:
