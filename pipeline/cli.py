@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import re
 import sys
 
 from dem.errors import DEMError
@@ -48,9 +49,29 @@ def _build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: a comma-separated list of numbers that starts with a minus sign ("-0.02,0")
+_NEGATIVE_LIST = re.compile(r"-[\d.][\d.eE+-]*(,[\d.eE+-]*)+")
+
+
+def _join_negative_lists(argv: list[str]) -> list[str]:
+    """``--distortion -0.02,0`` -> ``--distortion=-0.02,0``.
+
+    argparse takes a value that starts with "-" for an option unless it is a single
+    number, so a list of lens coefficients with a negative first one (barrel distortion,
+    the common case) was refused with "expected one argument".
+    """
+    out: list[str] = []
+    for a in argv:
+        if out and _NEGATIVE_LIST.fullmatch(a) and out[-1].startswith("--") and "=" not in out[-1]:
+            out[-1] = f"{out[-1]}={a}"
+        else:
+            out.append(a)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = _build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_join_negative_lists(sys.argv[1:] if argv is None else list(argv)))
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2),
         format="%(levelname)s: %(message)s",

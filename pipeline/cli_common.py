@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import sys
+import time
 
 
 def add_config_arguments(parser):
@@ -35,17 +36,53 @@ class _Bar:
             self.bar.refresh()
 
 
+class _LineBar:
+    """Progress as plain lines, for a log file: one at each tenth of ``total`` reached, and
+    one every ``every_s`` seconds while it moves, each with the time spent and an estimate
+    of the time left."""
+
+    def __init__(self, desc, total, unit, stream, every_s=60.0, clock=time.monotonic):
+        self.desc, self.total, self.unit, self.stream = desc, float(total), unit, stream
+        self.every_s, self.clock = every_s, clock
+        self.t0 = self.last_t = clock()
+        self.value = self.last_value = 0.0
+        self.tenths = 0
+
+    def to(self, value):
+        value = min(float(value), self.total)
+        if value <= self.value:
+            return
+        self.value = value
+        t = self.clock()
+        tenths = int(10 * value / self.total) if self.total > 0 else 10
+        if tenths > self.tenths or (t - self.last_t >= self.every_s and value > self.last_value):
+            self.tenths = max(tenths, self.tenths)
+            self.last_t, self.last_value = t, value
+            self._line(t)
+
+    def _line(self, t):
+        spent = t - self.t0
+        frac = self.value / self.total if self.total > 0 else 1.0
+        left = f", ~{spent * (1 - frac) / frac:.0f} s left" if 0 < frac < 1 else ""
+        print(f"{self.desc}: {100 * frac:.0f}% ({self.value:.3g}/{self.total:.3g} {self.unit}) in {spent:.0f} s{left}",
+              file=self.stream, flush=True)
+
+
 @contextlib.contextmanager
 def progress_bar(desc: str, total: float, unit: str, enabled: bool = True):
-    """A tqdm bar on stderr (only on a terminal unless forced), with a ``.to(value)`` method."""
-    bar = None
-    if enabled and sys.stderr.isatty():
-        from tqdm import tqdm
+    """Progress on stderr, with a ``.to(value)`` method: a tqdm bar on a terminal, plain
+    lines (:class:`_LineBar`) where stderr goes to a file or a pipe, as in a batch job."""
+    if not enabled:
+        yield _Bar(None)
+        return
+    if not sys.stderr.isatty():
+        yield _LineBar(desc, total, unit, sys.stderr)
+        return
+    from tqdm import tqdm
 
-        bar = tqdm(total=total, desc=desc, unit=unit, bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} {unit} "
-                   "[{elapsed}<{remaining}]", file=sys.stderr)
+    bar = tqdm(total=total, desc=desc, unit=unit, bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} {unit} "
+               "[{elapsed}<{remaining}]", file=sys.stderr)
     try:
         yield _Bar(bar)
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()

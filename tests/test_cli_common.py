@@ -1,0 +1,54 @@
+"""The command line's shared pieces: progress where stderr is a log file, and option values
+that start with a minus sign."""
+
+from __future__ import annotations
+
+import io
+
+import pytest
+
+from pipeline.cli import _build_parser, _join_negative_lists
+from pipeline.cli_common import _LineBar, progress_bar
+
+
+class _Clock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def test_progress_in_a_log_file_is_a_line_per_tenth_and_per_minute():
+    out, clock = io.StringIO(), _Clock()
+    bar = _LineBar("shear phi16", 1.0, "cm", out, every_s=60.0, clock=clock)
+    for t, x in [(1, 0.05), (2, 0.08), (4, 0.2), (5, 0.21), (70, 0.22), (71, 0.23), (90, 0.23), (200, 0.23),
+                 (300, 1.0), (301, 1.0)]:
+        clock.t = t
+        bar.to(x)
+    lines = out.getvalue().splitlines()
+    assert lines == [
+        "shear phi16: 20% (0.2/1 cm) in 4 s, ~16 s left",   # the first tenths crossed
+        "shear phi16: 22% (0.22/1 cm) in 70 s, ~248 s left",  # a minute since the last line
+        "shear phi16: 100% (1/1 cm) in 300 s",
+    ]
+
+
+def test_progress_bar_writes_lines_where_stderr_is_not_a_terminal(capsys):
+    with progress_bar("settle phi16", 1.0, "of max time") as bar:
+        bar.to(0.5)
+    assert capsys.readouterr().err == "settle phi16: 50% (0.5/1 of max time) in 0 s, ~0 s left\n"
+    with progress_bar("settle phi16", 1.0, "of max time", enabled=False) as bar:  # --quiet
+        bar.to(0.5)
+    assert capsys.readouterr().err == ""
+
+
+def test_a_negative_first_lens_coefficient_is_a_value_not_an_option():
+    argv = ["detect", "p.png", "-o", "p.csv", "--distortion", "-0.02,0", "--roi", "1,2,3,4"]
+    with pytest.raises(SystemExit):  # what argparse alone makes of it: "expected one argument"
+        _build_parser().parse_args(argv)
+    args = _build_parser().parse_args(_join_negative_lists(argv))
+    assert args.distortion == [-0.02, 0.0] and args.roi == [1.0, 2.0, 3.0, 4.0]
+    # a single negative number, "--opt=value" and a following option are left as they are
+    assert _join_negative_lists(["--distortion", "-0.02", "-o", "x"]) == ["--distortion", "-0.02", "-o", "x"]
+    assert _join_negative_lists(["--distortion=-1,0"]) == ["--distortion=-1,0"]
