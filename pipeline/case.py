@@ -305,6 +305,15 @@ def _check_consistency(cfg: dict) -> None:
         raise ConfigError("apparatus.plate_clearance_m leaves no loading plate inside the box; use a smaller clearance")
     if cfg["test"]["record_every_m"] > cfg["test"]["x_max_m"]:
         raise ConfigError("test.record_every_m is larger than test.x_max_m: nothing would be recorded; use a smaller interval")
+    # a shear of half the box's width leaves the halves overlapping by half: no direct
+    # shear test goes so far (they end at 10-20 % of it); a value so large is a unit slip
+    half = 0.5 * app["width_m"]
+    shifts = [("test.x_max_m", cfg["test"]["x_max_m"])]
+    shifts += [(f"photos.during[{i}].x_m", p["x_m"]) for i, p in enumerate(cfg["photos"]["during"])]
+    for name, x in shifts:
+        if x >= half:
+            raise ConfigError(f"{name} = {x:g} m is half the box's width ({app['width_m'] * 100:g} cm) or more: "
+                              f"it is in metres ({x:g} cm would be {x / 100:g}); give the shear displacement in metres")
 
 
 def case_path(case_dir, name: str, what: str = "file") -> Path:

@@ -298,6 +298,9 @@ CASES = {
     "toml_same_x_twice": (_run_case('[photos]\nbefore = "before.png"\n[[photos.during]]\nfile = "a.png"\nx_m = 0.004\n'
                                     '[[photos.during]]\nfile = "b.png"\nx_m = 0.004\n', ("before.png", "a.png", "b.png")),
                           "two [[photos.during]] entries have the same x_m"),
+    "toml_x_in_cm": (_run_case('[photos]\nbefore = "before.png"\n[[photos.during]]\nfile = "a.png"\nx_m = 0.4\n',
+                               ("before.png", "a.png")),
+                     "photos.during[0].x_m = 0.4 m is half the box's width (20 cm) or more"),
     # command-line options and tables
     "detect_roi_length": (_detect_option("--roi", "1,2,3"), "--roi takes x0,y0,x1,y1, got 3 values"),
     "detect_distortion_length": (_detect_option("--distortion", "0.1,0.2,0.3"), "--distortion takes k1 or k1,k2"),

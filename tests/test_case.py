@@ -91,3 +91,17 @@ def test_threads_zero_shares_the_cores_among_parallel_runs(monkeypatch):
     assert cfg["run"]["threads"] == 0  # the caller's dict is left alone
     fixed = load_config(None, ["run.threads=3"])
     assert case.resolve_threads(fixed, parallel_runs=2)["run"]["threads"] == 3
+
+
+def test_a_shear_displacement_in_centimetres_is_refused(tmp_path):
+    """x_m = 0.4 meant 0.4 cm: in metres it is twice the 20 cm box's width. Before, the run
+    went ahead and tracked the photo with a prior shift of 40 cm."""
+    case = tmp_path / "case.toml"
+    case.write_text('[[photos.during]]\nfile = "a.jpg"\nx_m = 0.002\n[[photos.during]]\nfile = "b.jpg"\nx_m = 0.4\n')
+    with pytest.raises(ConfigError) as info:
+        load_config(case)
+    assert str(info.value) == ("photos.during[1].x_m = 0.4 m is half the box's width (20 cm) or more: it is in metres "
+                               "(0.4 cm would be 0.004); give the shear displacement in metres")
+    with pytest.raises(ConfigError, match=r"^test.x_max_m = 0.15 m is half the box's width \(30 cm\)"):
+        load_config(None, ["test.x_max_m=0.15", "apparatus.width_m=0.3"])
+    assert load_config(None, ["test.x_max_m=0.099"])["test"]["x_max_m"] == 0.099  # below half of 20 cm: allowed
