@@ -186,6 +186,17 @@ FEW_LINKS_FRAC = 0.5
 #: radii of the two photos differing by more than this ratio: another scale
 SCALE_MISMATCH = 0.06
 
+#: camera motion (:func:`camera_motion`): the fixed region (beside the upper box, above the
+#: shear plane) keeps this many small radii off the specimen's sides and the shear plane
+CAMERA_MARGIN_R = 2.0
+#: ... and must cover at least this share of the photo to be measured on
+CAMERA_MIN_AREA = 0.005
+#: the fixed region of the two photos must correlate at least this well after the fit
+#: (ECC; renderer pairs 0.99) for the camera's motion to be believed
+CAMERA_MIN_CC = 0.9
+#: the coarse level of the fit works on a copy at most this many pixels high
+CAMERA_COARSE_PX = 600
+
 STATUS_OK = "ok"
 
 TRACK_COLUMNS = (
@@ -1080,7 +1091,7 @@ def _to_coarse(img: np.ndarray, f: int) -> np.ndarray:
 def track(before: np.ndarray, after: np.ndarray, rods: Rods | None = None, *, px_per_cm: float | None = None,
           shift_prior_px: Sequence[float] | None = None, prior_d_px: np.ndarray | None = None,
           prior_dtheta_deg: np.ndarray | None = None, max_rot_deg: float = 25.0,
-          detect_kwargs: dict | None = None) -> TrackResult:
+          detect_kwargs: dict | None = None, fixed_mask: np.ndarray | None = None) -> TrackResult:
     """Link every rod of the first photo to the same rod in a later photo.
 
     Parameters
@@ -1096,13 +1107,20 @@ def track(before: np.ndarray, after: np.ndarray, rods: Rods | None = None, *, px
         A known relative motion of the two box halves in the photo (dx, dy) [px]: only a
         prior, it adds candidate motions beside those measured from the photos.
     prior_d_px : ndarray of shape (N, 2), optional
-        Per-rod expected displacement [px] (e.g. from an earlier photo); NaN = none.
+        Per-rod expected displacement [px] (e.g. from an earlier photo's ``d_px``, with
+        the camera's motion removed, as ``d_px`` is); NaN = none.
     prior_dtheta_deg : ndarray of shape (N,), optional
         Per-rod expected rotation [deg]; NaN = none.
     max_rot_deg : float
         Largest rotation searched for a rod without a prior [deg].
     detect_kwargs : dict, optional
         Passed to :func:`imaging.detect.detect` when `rods` is None.
+    fixed_mask : ndarray of shape (H, W), optional
+        The part of the photos that stands still in the laboratory
+        (:func:`upper_box_mask`): the camera's own motion is measured on it
+        (:func:`camera_motion`) and removed from ``d_px``, ``d_m`` and the rotations
+        (``xy1_px`` stays where the rod is seen); ``summary["camera"]`` reports it.
+        Default: the camera is taken to have stood still.
 
     Returns
     -------
@@ -1171,6 +1189,18 @@ def track(before: np.ndarray, after: np.ndarray, rods: Rods | None = None, *, px
         base_windows = [(float(c[0]), float(c[1]), half, half) for c in cands]
     prior_d = None if prior_d_px is None else np.asarray(prior_d_px, float).reshape(n, 2)
     prior_t = None if prior_dtheta_deg is None else np.asarray(prior_dtheta_deg, float).reshape(n)
+    cam, cam_note = None, "not measured (no fixed region given)"
+    if fixed_mask is not None:
+        cam, cam_note = camera_motion(g0, g1, np.asarray(fixed_mask, np.uint8), rods.lens_k, modes_c * f)
+        if cam is not None:
+            lens = _lens(rods.lens_k)
+            if prior_d is not None:  # the priors are in the first photo's view: into the later one's
+                fin = np.all(np.isfinite(prior_d), axis=1)
+                seen = lens.distort(cam.forward(lens.undistort(rods.xy_px[fin] + prior_d[fin], (h, w))), (h, w))
+                prior_d = prior_d.copy()
+                prior_d[fin] = seen - rods.xy_px[fin]
+            if prior_t is not None:
+                prior_t = prior_t + cam.rot_deg
     windows, angles = [], []
     for i in range(n):
         wi = list(base_windows)
@@ -1465,10 +1495,21 @@ def track(before: np.ndarray, after: np.ndarray, rods: Rods | None = None, *, px
 
     cand_d = p_fin[:, :2].copy()
     cand_t = _wrap_deg(th_corr)
-    d_px = np.where(ok[:, None], cand_d, np.nan)
     xy1 = np.where(ok[:, None], xy1, np.nan)
+    d_px = np.where(ok[:, None], cand_d, np.nan)
+    xy1_still = xy1  # where the rod would be seen had the camera stood still
+    if cam is not None:
+        lens = _lens(rods.lens_k)
+        xy1_still = xy1.copy()
+        xy1_still[ok] = lens.distort(cam.back(lens.undistort(xy1[ok], (h, w))), (h, w))
+        d_px = xy1_still - rods.xy_px
+        dtheta = _wrap_deg(dtheta - cam.rot_deg)
+        th_corr = th_corr - cam.rot_deg
+        dth_m = _wrap_deg(dth_m - cam.rot_deg)
     dtheta = np.where(ok, dtheta, np.nan)
-    d_m = _physical(rods, xy1, (h, w))
+    d_m = _physical(rods, xy1_still, (h, w))
+    centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    camera = {"measured": cam is not None, **(cam.as_dict(centre) if cam is not None else {"note": cam_note})}
     # measured for refused links too (their status says why they were refused)
     quality = np.clip(zncc * (1.0 - np.clip(np.nan_to_num(uniq, nan=1.0), 0.0, 1.0)), 0.0, 1.0)
     quality = np.where(np.isfinite(quality), quality, 0.0)
@@ -1485,11 +1526,13 @@ def track(before: np.ndarray, after: np.ndarray, rods: Rods | None = None, *, px
         "n_marker_agrees": int(np.sum(ok & np.isfinite(dth_m) & agree)),
         "n_marker_disagrees": n_disagree,
         "median_zncc": float(np.nanmedian(zncc[ok])) if ok.any() else float("nan"),
+        "camera": camera,
         "seconds": {"prepare": t_prep - t0, "modes": t_modes - t_prep, "pass1": t_p1 - t_modes, "pass2": t_p2 - t_p1,
                     "consistency": t_cons - t_p2, "markers": t_end - t_cons, "total": t_end - t0},
     }
     res = TrackResult(ids=rods.ids.copy(), xy0_px=rods.xy_px.copy(), xy1_px=xy1, d_px=d_px, dtheta_deg=dtheta,
-                      dtheta_corr_deg=np.where(ok, cand_t, np.nan), dtheta_marker_deg=np.where(ok, dth_m, np.nan),
+                      dtheta_corr_deg=np.where(ok, _wrap_deg(th_corr), np.nan),
+                      dtheta_marker_deg=np.where(ok, dth_m, np.nan),
                       d_m=d_m, quality=quality, status=status.astype(str), zncc=zncc, uniqueness=uniq, cand_d_px=cand_d,
                       cand_dtheta_deg=cand_t, r_px=rods.r_px.copy(), size_class=rods.size_class.copy(), pass_no=pass_no,
                       modes_px=modes_c * f, summary=summary)
@@ -1617,12 +1660,17 @@ def _disc_outside(rods: Rods, i: int, p: np.ndarray, h: int, w: int) -> bool:
     return bool(x - r < 0 or y - r < 0 or x + r > w - 1 or y + r > h - 1)
 
 
+def _lens(lens_k):
+    """The :class:`imaging.lens.LensModel` of radial coefficients ``(k1[, k2])``."""
+    from imaging.lens import LensModel
+
+    return LensModel(float(lens_k[0]), float(lens_k[1]) if len(lens_k) > 1 else 0.0)
+
+
 def _physical(rods: Rods, xy1: np.ndarray, shape) -> np.ndarray:
     if rods.px_per_m is None or not rods.px_per_m > 0:
         return np.full((len(rods.r_px), 2), np.nan)
-    from imaging.lens import LensModel
-
-    lens = LensModel(float(rods.lens_k[0]), float(rods.lens_k[1]) if len(rods.lens_k) > 1 else 0.0)
+    lens = _lens(rods.lens_k)
     u0 = rods.xy_px if lens.is_identity else lens.undistort(rods.xy_px, shape)
     fin = np.all(np.isfinite(xy1), axis=1)
     u1 = np.full_like(xy1, np.nan)
@@ -1634,6 +1682,176 @@ def _physical(rods: Rods, xy1: np.ndarray, shape) -> np.ndarray:
 
         d = level(d, -math.radians(rods.tilt_deg))
     return np.column_stack([d[:, 0] / rods.px_per_m, -d[:, 1] / rods.px_per_m])
+
+
+# ----------------------------------------------------------------------------------------
+# the camera's own motion between photos
+# ----------------------------------------------------------------------------------------
+@dataclass
+class CameraMotion:
+    """Rigid motion of what is fixed in the laboratory, from the first photo to a later one.
+
+    A camera bumped or remounted between photos moves every rod in the later photo by the
+    same rigid motion; :func:`track` with a ``fixed_mask`` removes it from the
+    displacements and rotations.
+
+    Attributes
+    ----------
+    matrix : ndarray of shape (2, 3)
+        In undistorted pixels (:mod:`imaging.lens`): a fixed point at ``u`` in the first
+        photo appears at ``matrix[:, :2] @ u + matrix[:, 2]`` in the later one.
+    cc : float
+        Correlation of the fixed region of the two photos at the fitted motion (ECC).
+    """
+
+    matrix: np.ndarray
+    cc: float
+
+    @property
+    def rot_deg(self) -> float:
+        """Rotation of the view, counter-clockwise on screen positive [deg]."""
+        return -math.degrees(math.atan2(self.matrix[1, 0], self.matrix[0, 0]))
+
+    def forward(self, u: np.ndarray) -> np.ndarray:
+        """Where points ``u`` (N, 2) of the first photo appear in the later one."""
+        return u @ self.matrix[:, :2].T + self.matrix[:, 2]
+
+    def back(self, u: np.ndarray) -> np.ndarray:
+        """Points ``u`` (N, 2) of the later photo in the first photo's view."""
+        return (u - self.matrix[:, 2]) @ np.linalg.inv(self.matrix[:, :2]).T
+
+    def as_dict(self, at_px) -> dict:
+        """JSON summary; the shift is that of the point ``at_px`` (e.g. the specimen's centre)."""
+        d = self.forward(np.asarray(at_px, float).reshape(1, 2))[0] - np.asarray(at_px, float)
+        return {"dx_px": float(d[0]), "dy_px": float(d[1]), "rot_deg": self.rot_deg, "cc": self.cc}
+
+
+def upper_box_mask(shape, rods: Rods, lower_depth_m: float) -> np.ndarray:
+    """The part of the photo that stands still in the laboratory: beside the upper (fixed)
+    half of the box and above the shear plane, with the specimen, the loading plate and
+    the moving lower half left out.
+
+    The specimen's sides and floor are found from the rods (levelled and undistorted
+    with ``rods.tilt_deg`` and ``rods.lens_k``); the shear plane lies ``lower_depth_m``
+    above the floor. The region keeps :data:`CAMERA_MARGIN_R` small radii off both.
+
+    Parameters
+    ----------
+    shape : tuple
+        (H, W) of the photos.
+    rods : Rods
+        The rods of the first photo, with their scale.
+    lower_depth_m : float
+        Depth of the lower half (``apparatus.lower_depth_m``) [m].
+
+    Returns
+    -------
+    ndarray of shape (H, W), uint8
+        1 on the fixed region.
+    """
+    from imaging.detect import level
+
+    if rods.px_per_m is None or not rods.px_per_m > 0:
+        raise ImagingError("the camera's motion needs the photo's scale; give --px-per-cm or the case's px_per_cm")
+    h, w = int(shape[0]), int(shape[1])
+    lens = _lens(rods.lens_k)
+    centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    beta = -math.radians(rods.tilt_deg)
+
+    def box_frame(p):
+        return level(p if lens.is_identity else lens.undistort(p, (h, w)), beta, centre)
+
+    v = box_frame(rods.xy_px)
+    r = rods.r_px
+    margin = CAMERA_MARGIN_R * float(np.percentile(r, 5))
+    plane = float(np.max(v[:, 1] + r)) - lower_depth_m * rods.px_per_m  # y down
+    x_lo, x_hi = float(np.min(v[:, 0] - r)), float(np.max(v[:, 0] + r))
+    step = 4  # the region's outline needs no finer grid
+    ys, xs = np.mgrid[0:h:step, 0:w:step]
+    q = box_frame(np.column_stack([xs.ravel(), ys.ravel()]).astype(float))
+    on = ((q[:, 0] < x_lo - margin) | (q[:, 0] > x_hi + margin)) & (q[:, 1] < plane - margin)
+    mask = cv2.resize(on.reshape(xs.shape).astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST)
+    edge = max(2, int(0.01 * min(h, w)))  # the fit samples the later photo beyond the region
+    mask[:edge] = 0
+    mask[-edge:] = 0
+    mask[:, :edge] = 0
+    mask[:, -edge:] = 0
+    return mask
+
+
+def _ecc(t, img, mask, warp, iters):
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, iters, 1e-6)
+    try:
+        cc, warp = cv2.findTransformECC(t, img, warp.astype(np.float32), cv2.MOTION_EUCLIDEAN, crit, mask, 5)
+    except cv2.error:  # the fit diverged or the region holds no texture
+        return -1.0, warp
+    return float(cc), warp
+
+
+def camera_motion(before_grey: np.ndarray, after_grey: np.ndarray, mask: np.ndarray, lens_k=(0.0, 0.0),
+                  starts_px=()) -> tuple[CameraMotion | None, str]:
+    """Measure the rigid motion of the photo's fixed region between two photos.
+
+    The region (:func:`upper_box_mask`) of the first photo is fitted into the later one
+    by the enhanced correlation coefficient (OpenCV's ECC, translation and rotation),
+    first on a reduced copy from each start, then at full resolution from the best. The
+    motion fitted in the photo's pixels is turned into undistorted pixels by a rigid
+    least-squares fit over the region.
+
+    Parameters
+    ----------
+    before_grey, after_grey : ndarray of shape (H, W), float32
+    mask : ndarray of shape (H, W), uint8
+    lens_k : tuple of float
+        Radial lens coefficients.
+    starts_px : sequence of (2,)
+        Further start shifts [px] beside none (the whole photos' rigid motions).
+
+    Returns
+    -------
+    motion : CameraMotion or None
+        None where the region is too small or its fit too poor to believe.
+    reason : str
+        Why there is no motion ("" when there is one).
+    """
+    h, w = mask.shape
+    if mask.mean() < CAMERA_MIN_AREA:
+        return None, (f"the photo shows too little beside the upper box ({100 * mask.mean():.1f}% of it; "
+                      f"needs {100 * CAMERA_MIN_AREA:g}%)")
+    f = max(1, int(math.ceil(h / CAMERA_COARSE_PX)))
+    size = (max(1, w // f), max(1, h // f))
+    t_c = cv2.resize(before_grey, size, interpolation=cv2.INTER_AREA)
+    i_c = cv2.resize(after_grey, size, interpolation=cv2.INTER_AREA)
+    m_c = cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST)
+    best_cc, best = -1.0, None
+    for s in [(0.0, 0.0)] + [tuple(map(float, s)) for s in starts_px]:
+        warp = np.array([[1.0, 0.0, s[0] / f], [0.0, 1.0, s[1] / f]])
+        cc, warp = _ecc(t_c, i_c, m_c, warp, 100)
+        if cc > best_cc:
+            best_cc, best = cc, warp
+    if best is None or best_cc < 0:
+        return None, "the region beside the upper box could not be fitted (no texture?)"
+    warp = np.asarray(best, float).copy()
+    warp[:, 2] *= f
+    if f > 1:
+        best_cc, warp = _ecc(before_grey, after_grey, mask, warp, 50)
+        warp = np.asarray(warp, float)
+    if not best_cc >= CAMERA_MIN_CC:
+        return None, (f"the region beside the upper box fits at a correlation of only {best_cc:.2f} "
+                      f"(needs {CAMERA_MIN_CC:g}): something there moved, or the light changed")
+    # the fit's rigid motion in the photo's pixels -> undistorted pixels (a camera's
+    # motion is rigid in the undistorted view): least squares over the region
+    ys, xs = np.nonzero(mask[::8, ::8])
+    p = np.column_stack([xs, ys]).astype(float) * 8.0
+    q = p @ warp[:, :2].T + warp[:, 2]
+    lens = _lens(lens_k)
+    if not lens.is_identity:
+        p, q = lens.undistort(p, (h, w)), lens.undistort(q, (h, w))
+    pc, qc = p - p.mean(axis=0), q - q.mean(axis=0)
+    phi = math.atan2(float(np.sum(pc[:, 0] * qc[:, 1] - pc[:, 1] * qc[:, 0])), float(np.sum(pc * qc)))
+    rot = np.array([[math.cos(phi), -math.sin(phi)], [math.sin(phi), math.cos(phi)]])
+    shift = q.mean(axis=0) - p.mean(axis=0) @ rot.T
+    return CameraMotion(matrix=np.column_stack([rot, shift]), cc=float(best_cc)), ""
 
 
 def _check_scale(before, after, rods: Rods, res: TrackResult) -> None:

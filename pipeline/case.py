@@ -61,6 +61,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
                             lengths=(1, 2)),
         "roi_px": Field(None, "floats", "specimen region x0, y0, x1, y1 [px]; None = find the box interior", optional=True,
                         lengths=(4,)),
+        "correct_camera_motion": Field(False, "bool", "measure the camera's own motion between photos on the parts "
+                                       "beside the upper (fixed) half and remove it from the tracks"),
     },
     "apparatus": {
         "width_m": _f(0.20, "inner width of the shear box [m]", lo=0.0, hi=10.0, lo_open=True),

@@ -39,6 +39,7 @@ def run(args) -> int:
     from imaging.io import read_image, write_csv_atomic
     from imaging.track import SERIES_COLUMNS, TRACK_COLUMNS, detect_rods, rods_from_table, track_series
     from pipeline.case import load_config
+    from pipeline.run_case import camera_mask, camera_note
 
     cfg = load_config(args.meta, args.set)
     img_cfg = cfg["imaging"]
@@ -72,9 +73,10 @@ def run(args) -> int:
     # the box's x axis on screen (y down), turned by the tilt the frame was levelled by
     ex, ey = math.cos(math.radians(rods.tilt_deg)), -math.sin(math.radians(rods.tilt_deg))
     priors = [None if (s is None or ppm is None) else (s * ppm * ex, s * ppm * ey) for s in shifts_m]
+    fixed = camera_mask(cfg, before.shape, rods)
     with progress_bar("track", len(images), "photos", enabled=not args.quiet) as bar:
         results = track_series(before, images, rods, shift_priors_px=priors, max_rot_deg=args.max_rot_deg,
-                               progress=lambda k: bar.to(k + 1))
+                               progress=lambda k: bar.to(k + 1), fixed_mask=fixed)
     header = ["frame", "file"] + list(TRACK_COLUMNS) + list(SERIES_COLUMNS)
     rows = []
     for k, (name, res) in enumerate(zip(afters, results)):
@@ -87,6 +89,8 @@ def run(args) -> int:
         if bad:
             text += " (not linked: " + ", ".join(f"{v} {k}" for k, v in bad.items()) + ")"
         print(text)
+        if fixed is not None:
+            print(("" if s["camera"]["measured"] else "warning: ") + camera_note(s["camera"]))
         if "warning" in s:
             print(f"warning: {s['warning']}")
     if args.verbose_json:

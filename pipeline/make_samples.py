@@ -94,7 +94,7 @@ def make_case(out: Path, seed: int, px_per_cm: float = 40.0, x_max: float = 0.01
     samples); the case file's ``phi_uw_deg`` is ``lab_phi_uw_deg``.
     """
     from imaging.packing import bidisperse_packing
-    from imaging.render import RenderOptions, render_specimen
+    from imaging.render import PLATE_THICKNESS_M, RenderOptions, render_specimen
 
     out.mkdir(parents=True, exist_ok=True)
     (out / "truth").mkdir(exist_ok=True)
@@ -134,6 +134,10 @@ def make_case(out: Path, seed: int, px_per_cm: float = 40.0, x_max: float = 0.01
         c, s_ = math.cos(pose[2]), abs(math.sin(pose[2]))
         return float(pose[1] - 0.5 * app.plate_thickness * c + 0.5 * app.plate_width * s_)
 
+    # and a fixed upper half: its walls keep the height the renderer gives them in the photo
+    # before (its default follows the plate: until Dec 2026 they rose with it in the later
+    # photos, which imaging.correct_camera_motion reads as a camera motion)
+    base = replace(base, upper_depth_m=max(plate_bottom(plate0) + 0.5 * PLATE_THICKNESS_M - lower_depth_m, 0.02))
     photo("before", xy0, marker0, 0.0, plate_bottom(plate0))
     for x in photo_x:
         s = snaps[x]

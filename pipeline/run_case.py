@@ -191,13 +191,17 @@ def _run_chain(case: Path, cfg: dict, out: Path, photo_before: Path, during: lis
         return _track(photo_before, [case / p["file"] for p in during], during, particles, cfg, folder)
 
     if during:
-        st = run_stage("track", out / "track", track_inputs, {"imaging": cfg["imaging"]}, do_track, force,
+        st = run_stage("track", out / "track", track_inputs,
+                       {"imaging": cfg["imaging"], "lower_depth_m": cfg["apparatus"]["lower_depth_m"]}, do_track, force,
                        outputs=[f"tracks_{photo_tag(p['x_m'])}.csv" for p in during])
         stages.append(st)
         for item in (st.value or {}).get("photos", []):
             if item["linked_share"] < MIN_LINKED_SHARE:
                 warnings.append(f"photo {item['file']}: only {item['linked']} of {item['rods']} rods could be linked "
                                 "to the photo before shearing; it may show another specimen")
+            if "camera" in item and not item["camera"]["measured"]:
+                warnings.append(f"photo {item['file']}: the camera's motion could not be measured "
+                                f"({item['camera']['note']}); its tracks are not corrected for it")
 
     # ---- comparison (main friction angle), at the photos the model's test reaches
     main_tag = phi_tag(phis[0])
@@ -463,14 +467,36 @@ def _track(photo_before: Path, photos: list[Path], during: list[dict], particles
                                f"{before.shape[1]}x{before.shape[0]} px; use photos from the same camera set-up")
         afters.append(img)
     rods = rods_from_table(particles, lens_k=cfg["imaging"]["distortion"][:2])
-    results = track_series(before, afters, rods)
+    fixed = camera_mask(cfg, before.shape, rods)
+    results = track_series(before, afters, rods, fixed_mask=fixed)
     photos_info = []
     for p, d, res in zip(photos, during, results):
         res.write_csv(folder / f"tracks_{photo_tag(d['x_m'])}.csv")
         linked = int(np.count_nonzero(res.linked))
         photos_info.append({"file": p.name, "x_m": d["x_m"], "rods": len(res), "linked": linked,
                             "linked_share": linked / max(1, len(res))})
+        if fixed is not None:
+            photos_info[-1]["camera"] = res.summary["camera"]
+            log.info("%s: %s", p.name, camera_note(res.summary["camera"]))
     return {"photos": photos_info}
+
+
+def camera_mask(cfg: dict, shape, rods):
+    """The fixed region the camera's motion is measured on (:func:`imaging.track.upper_box_mask`),
+    or None where ``imaging.correct_camera_motion`` is off."""
+    if not cfg["imaging"]["correct_camera_motion"]:
+        return None
+    from imaging.track import upper_box_mask
+
+    return upper_box_mask(shape[:2], rods, cfg["apparatus"]["lower_depth_m"])
+
+
+def camera_note(camera: dict) -> str:
+    """One line on the camera's motion of a tracked photo (``TrackResult.summary["camera"]``)."""
+    if not camera["measured"]:
+        return f"the camera's motion could not be measured ({camera['note']}); the tracks are not corrected for it"
+    return (f"the camera moved by ({camera['dx_px']:.2f}, {camera['dy_px']:.2f}) px and turned by "
+            f"{camera['rot_deg']:.3f} deg since the photo before shearing; removed from the tracks")
 
 
 def _compare(out: Path, tag: str, during: list[dict], folder: Path) -> dict:

@@ -364,3 +364,107 @@ def test_a_tilted_camera_gives_displacements_in_the_box_frame(tmp_path):
     assert np.array_equal(res_t.linked, res.linked)
     assert np.allclose(res_t.d_m[ok], res.d_m[ok], atol=1e-7)
     assert np.allclose(res_t.dtheta_deg[ok], res.dtheta_deg[ok], atol=0.05)
+
+
+# ------------------------------------------------------------------ a camera that moved
+#: a view of the box that does not change between the photos (the renderer's default frame
+#: grows with the lower half's shift and the upper half's walls with the plate)
+_STILL_VIEW = {"distortion": (0.0, 0.0), "view_m": (-0.02, 0.22, -0.02, 0.14), "upper_depth_m": 0.07}
+
+
+@pytest.fixture(scope="module")
+def moved_camera():
+    """A shear step photographed by a camera that was then moved by (5.3, -3.7) px and turned
+    by 0.4 deg about the photo's centre."""
+    import cv2
+
+    pair = shear_step_pair(2, 30.0, 0.004, options=_STILL_VIEW)
+    h, w = pair.before.image.shape[:2]
+    m = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), 0.4, 1.0)
+    m[:, 2] += (5.3, -3.7)
+    moved = cv2.warpAffine(pair.after.image, m, (w, h), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+    rods, _det = detect_rods(pair.before.image, px_per_cm=30.0)
+    from scipy.spatial import cKDTree
+
+    dist, j = cKDTree(np.column_stack([pair.before.truth["x_px"], pair.before.truth["y_px"]])).query(rods.xy_px)
+    assert dist.max() < 0.5
+    d_true = np.column_stack([pair.d_px[j, 0], -pair.d_px[j, 1]]) / pair.before.px_per_m
+    return pair, moved, rods, d_true, pair.dtheta_deg[j]
+
+
+def _errors(res, d_true, dth_true):
+    ok = res.linked
+    err = np.hypot(*(res.d_m[ok] - d_true[ok]).T)
+    return ok.mean(), np.median(err), np.median(np.abs(res.dtheta_deg[ok] - dth_true[ok]))
+
+
+def test_a_camera_moved_between_photos_is_taken_out(moved_camera):
+    """Measured on the parts beside the upper half, the camera's motion is found to 0.05 px
+    and 0.01 deg and removed: the tracks agree with the truth as well as a still camera's,
+    where without the correction every rod is 2.2 mm off."""
+    from imaging.track import upper_box_mask
+
+    pair, moved, rods, d_true, dth_true = moved_camera
+    mask = upper_box_mask(moved.shape[:2], rods, 0.05)
+    assert 0.02 < mask.mean() < 0.2
+    raw = track(pair.before.image, moved, rods)
+    share, err, dth = _errors(raw, d_true, dth_true)
+    assert err > 1.5e-3 and raw.summary["camera"] == {"measured": False, "note": "not measured (no fixed region given)"}
+    res = track(pair.before.image, moved, rods, fixed_mask=mask)
+    cam = res.summary["camera"]
+    assert cam["measured"] and cam["cc"] > 0.95
+    assert cam["dx_px"] == pytest.approx(5.3, abs=0.05) and cam["dy_px"] == pytest.approx(-3.7, abs=0.05)
+    assert cam["rot_deg"] == pytest.approx(0.4, abs=0.01)
+    share, err, dth = _errors(res, d_true, dth_true)
+    assert share > 0.97 and err < 30e-6 and dth < 0.5, (share, err, dth)
+    # the rod is still reported where it is seen in the later photo
+    ok = res.linked
+    assert np.allclose(res.xy1_px[ok], rods.xy_px[ok] + res.cand_d_px[ok])
+    # a still camera: nothing (measurable) to remove
+    still = track(pair.before.image, pair.after.image, rods, fixed_mask=mask)
+    assert np.hypot(still.summary["camera"]["dx_px"], still.summary["camera"]["dy_px"]) < 0.1
+    assert abs(still.summary["camera"]["rot_deg"]) < 0.01
+    # a photo that shows nothing beside the box: said so, and nothing is corrected
+    none = track(pair.before.image, moved, rods, fixed_mask=np.zeros_like(mask))
+    assert not none.summary["camera"]["measured"] and "too little beside the upper box" in none.summary["camera"]["note"]
+    assert np.allclose(none.d_m[none.linked], raw.d_m[none.linked], equal_nan=True)
+
+
+def test_the_command_line_and_the_case_run_remove_a_camera_motion(moved_camera, tmp_path, capsys):
+    """``--set imaging.correct_camera_motion=true``: rodshear track says how the camera moved and
+    writes corrected tracks; the tracking stage of rodshear run does the same and records it."""
+    import cv2
+
+    from imaging.track import rods_from_detection
+    from pipeline.case import load_config
+    from pipeline.cli import main
+    from pipeline.run_case import _track
+
+    pair, moved, rods, d_true, _dth = moved_camera
+    cv2.imwrite(str(tmp_path / "before.png"), pair.before.image[..., ::-1])
+    cv2.imwrite(str(tmp_path / "after.png"), moved[..., ::-1])
+    out = tmp_path / "tracks.csv"
+    assert main(["track", str(tmp_path / "before.png"), str(tmp_path / "after.png"), "-o", str(out),
+                 "--px-per-cm", "30", "--quiet", "--set", "imaging.correct_camera_motion=true"]) == 0
+    text = capsys.readouterr().out
+    assert "the camera moved by (5.3" in text and "-3.7" in text and "turned by 0.4" in text
+    def table(path):
+        with open(path, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        return (np.array([r["status"] == "ok" for r in rows]),
+                np.array([[float(r["dx_m"] or "nan"), float(r["dy_m"] or "nan")] for r in rows]))
+
+    ok, d = table(out)
+    assert ok.mean() > 0.97 and np.median(np.hypot(*(d[ok] - d_true[ok]).T)) < 30e-6
+    # the run's tracking stage, from the particle table
+    _rods, det = detect_rods(pair.before.image, px_per_cm=30.0)
+    det.write_outputs(tmp_path / "particles.csv")
+    assert np.allclose(rods_from_detection(det).xy_px, rods.xy_px)
+    cfg = load_config(None, ["imaging.correct_camera_motion=true", "imaging.px_per_cm=30"])
+    (tmp_path / "track").mkdir()
+    value = _track(tmp_path / "before.png", [tmp_path / "after.png"], [{"file": "after.png", "x_m": 0.004}],
+                   tmp_path / "particles.csv", cfg, tmp_path / "track")
+    cam = value["photos"][0]["camera"]
+    assert cam["measured"] and cam["dx_px"] == pytest.approx(5.3, abs=0.05)
+    ok_run, d_run = table(tmp_path / "track" / "tracks_x040.csv")
+    assert np.array_equal(ok_run, ok) and np.allclose(d_run[ok], d[ok], atol=2e-6)  # the table keeps 1e-4 px
