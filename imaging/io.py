@@ -209,6 +209,7 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     if img is None or img.size == 0:
         raise ImagingError(f"cannot decode photo {p}: the file is damaged or truncated")
     _check_pixels(p, img.shape[1], img.shape[0])
+    img = _orient(img, _exif_orientation(data))
     if img.ndim == 3:
         if img.shape[2] == 1:
             img = img[:, :, 0]
@@ -223,6 +224,43 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     if min(img.shape[:2]) < 8:
         raise ImagingError(f"photo {p} is too small ({img.shape[1]}x{img.shape[0]} px)")
     return np.ascontiguousarray(img)
+
+
+def _exif_orientation(data: bytes) -> int:
+    """The EXIF orientation tag (1-8) of an encoded photo; 1 (as stored) where it has none.
+
+    Cameras store a photo as the sensor reads it and record in this tag how it is to be
+    turned for viewing; every viewer applies it, OpenCV's unchanged-depth decoding does not.
+    """
+    try:
+        from PIL import Image
+    except ImportError:  # pragma: no cover - Pillow comes with matplotlib
+        return 1
+    try:
+        with Image.open(io.BytesIO(data)) as im:  # reads the header only
+            value = im.getexif().get(0x0112, 1)
+    except Exception:  # noqa: BLE001 - an unreadable tag is no tag
+        return 1
+    return int(value) if value in range(1, 9) else 1
+
+
+def _orient(img: np.ndarray, orientation: int) -> np.ndarray:
+    """Turn a decoded photo as its EXIF orientation says (rows down, columns right)."""
+    if orientation in (5, 6, 7, 8):
+        img = np.swapaxes(img, 0, 1)  # transpose: orientation 5
+        if orientation == 6:
+            img = img[:, ::-1]  # turned clockwise
+        elif orientation == 7:
+            img = img[::-1, ::-1]
+        elif orientation == 8:
+            img = img[::-1]  # turned counter-clockwise
+    elif orientation == 2:
+        img = img[:, ::-1]
+    elif orientation == 3:
+        img = img[::-1, ::-1]
+    elif orientation == 4:
+        img = img[::-1]
+    return img
 
 
 def _read_with_pillow(data: bytes) -> np.ndarray | None:

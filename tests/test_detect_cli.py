@@ -72,6 +72,34 @@ def test_detect_writes_csv_summary_overlay(photo, tmp_path, capsys):
     assert read_image(ov).shape[:2] == rr.image.shape[:2]
 
 
+@pytest.mark.parametrize("orientation", [3, 6, 8])
+def test_a_photo_is_read_turned_as_its_exif_orientation_says(photo, tmp_path, capsys, orientation):
+    """A camera stores the sensor's rows and records in EXIF how to turn them for viewing;
+    read without it, the sample photo stored sideways gave a specimen 9.3 cm wide and 19.6 cm high."""
+    import io
+
+    from PIL import Image
+
+    from imaging.io import read_image
+
+    path, rr = photo
+    upright = read_image(path)
+    stored = {3: np.rot90(upright, 2), 6: np.rot90(upright, 1), 8: np.rot90(upright, -1)}[orientation]
+    exif = Image.Exif()
+    exif[0x0112] = orientation
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(stored)).save(buf, "PNG", exif=exif.tobytes())
+    turned = tmp_path / "turned.png"
+    turned.write_bytes(buf.getvalue())
+    assert np.array_equal(read_image(turned), upright)
+    out = tmp_path / "particles.csv"
+    rc, _out, err = _run(capsys, ["detect", str(turned), "-o", str(out), "--px-per-cm", str(PX_PER_CM),
+                                  f"--distortion={rr.lens.k1},0"])
+    assert rc == 0, err
+    with open(out, newline="") as fh:
+        assert len(list(csv.DictReader(fh))) == len(rr.truth["x_px"])
+
+
 def test_flags_override_case_file(photo, tmp_path, capsys):
     """--px-per-cm wins over the case file's (wrong) scale."""
     path, rr = photo
