@@ -267,10 +267,15 @@ def load_config(path: str | Path | None = None, overrides: Iterable[str] | Mappi
     if path is not None:
         path = Path(path)
         try:
-            text = path.read_text(encoding="utf-8")
+            # "-sig": a byte-order mark (Windows editors write one) is not TOML, but no error either
+            text = path.read_text(encoding="utf-8-sig")
         except FileNotFoundError:
             raise ConfigError(f"case file not found: {path}") from None
-        except (OSError, UnicodeDecodeError) as exc:
+        except UnicodeDecodeError as exc:
+            line = path.read_bytes()[:exc.start].count(b"\n") + 1
+            raise ConfigError(f"{path} is not UTF-8 text (line {line} holds byte 0x{exc.object[exc.start]:02x}, "
+                              "e.g. a degree sign saved as Latin-1); save the file as UTF-8") from None
+        except OSError as exc:
             raise ConfigError(f"cannot read case file {path}: {exc}") from None
         try:
             data = tomllib.loads(text)

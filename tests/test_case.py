@@ -105,3 +105,20 @@ def test_a_shear_displacement_in_centimetres_is_refused(tmp_path):
     with pytest.raises(ConfigError, match=r"^test.x_max_m = 0.15 m is half the box's width \(30 cm\)"):
         load_config(None, ["test.x_max_m=0.15", "apparatus.width_m=0.3"])
     assert load_config(None, ["test.x_max_m=0.099"])["test"]["x_max_m"] == 0.099  # below half of 20 cm: allowed
+
+
+def test_a_byte_order_mark_and_windows_line_ends_are_read(tmp_path):
+    """Notepad writes a UTF-8 byte-order mark and CRLF: before, "not valid TOML: Invalid
+    statement (at line 1, column 1)"."""
+    case = tmp_path / "case.toml"
+    case.write_bytes(b"\xef\xbb\xbf[material]\r\nphi_mu_deg = 12\r\n")
+    assert load_config(case)["material"]["phi_mu_deg"] == 12.0
+
+
+def test_a_case_file_in_latin_1_is_refused_with_the_line(tmp_path):
+    case = tmp_path / "case.toml"
+    case.write_bytes(b"[material]\n# friction 16\xb0\nphi_mu_deg = 16\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(case)
+    assert str(info.value) == (f"{case} is not UTF-8 text (line 2 holds byte 0xb0, e.g. a degree sign saved as "
+                               "Latin-1); save the file as UTF-8")
