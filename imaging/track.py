@@ -299,7 +299,7 @@ def rods_from_table(particles_csv, lens_k=(0.0, 0.0), px_per_m: float | None = N
 
     path = Path(particles_csv)
     try:
-        with open(path, newline="", encoding="utf-8") as fh:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
             rows = list(csv.DictReader(fh))
     except OSError as exc:
         raise ImagingError(f"cannot read particles file {path}: {exc.strerror or exc}") from None

@@ -45,7 +45,7 @@ def read_particle_table(path) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise DEMError(f"particle table not found: {path}; run `rodshear detect` first")
     try:
-        data = np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding="utf-8", missing_values="",
+        data = np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding="utf-8-sig", missing_values="",
                              filling_values=np.nan)
     except (ValueError, OSError) as exc:
         raise DEMError(f"cannot read the particle table {path}: {exc}") from None

@@ -468,3 +468,18 @@ def test_the_command_line_and_the_case_run_remove_a_camera_motion(moved_camera, 
     assert cam["measured"] and cam["dx_px"] == pytest.approx(5.3, abs=0.05)
     ok_run, d_run = table(tmp_path / "track" / "tracks_x040.csv")
     assert np.array_equal(ok_run, ok) and np.allclose(d_run[ok], d[ok], atol=2e-6)  # the table keeps 1e-4 px
+
+
+def test_a_particle_table_saved_by_a_spreadsheet_keeps_its_ids(tmp_path):
+    """Excel saves CSV with a UTF-8 byte-order mark: the first column was then read as
+    "\\ufeffid", so the ids of a sorted table fell back to the row numbers."""
+    from imaging.track import rods_from_table
+
+    path = tmp_path / "particles.csv"
+    path.write_bytes(b"\xef\xbb\xbfid,x_px,y_px,r_px,x_m,y_m,r_m,size_class\r\n"
+                     b"7,10.0,20.0,5.0,0.01,0.02,0.0025,0\r\n3,40.0,20.0,5.0,0.03,0.02,0.0025,0\r\n")
+    rods = rods_from_table(path)
+    assert rods.ids.tolist() == [7, 3] and rods.xy_px[1].tolist() == [40.0, 20.0]
+    from pipeline.model_stages import read_particle_table  # the settling stage's reader
+
+    assert read_particle_table(path)["id"].tolist() == [7, 3]
