@@ -226,6 +226,13 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
+def semicolon_table_message(path) -> str:
+    """The one-line error for a CSV table separated by semicolons (a spreadsheet saving in a
+    locale whose decimal mark is a comma), for every reader of the toolkit's tables."""
+    return (f"{path} is separated by semicolons (a spreadsheet saving with decimal commas): save it as CSV with "
+            "commas between the columns and points as decimal marks")
+
+
 def _exif_orientation(data: bytes) -> int:
     """The EXIF orientation tag (1-8) of an encoded photo; 1 (as stored) where it has none.
 

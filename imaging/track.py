@@ -300,10 +300,16 @@ def rods_from_table(particles_csv, lens_k=(0.0, 0.0), px_per_m: float | None = N
     path = Path(particles_csv)
     try:
         with open(path, newline="", encoding="utf-8-sig") as fh:
-            rows = list(csv.DictReader(fh))
+            reader = csv.DictReader(fh)
+            rows = list(reader)
+            header = reader.fieldnames or []
     except OSError as exc:
         raise ImagingError(f"cannot read particles file {path}: {exc.strerror or exc}") from None
     need = ("x_px", "y_px", "r_px")
+    if len(header) == 1 and ";" in header[0]:
+        from imaging.io import semicolon_table_message
+
+        raise ImagingError(semicolon_table_message(path))
     if not rows or any(k not in rows[0] for k in need):
         raise ImagingError(f"{path} is not a particles CSV (needs columns {', '.join(need)}); write it with rodshear detect")
 

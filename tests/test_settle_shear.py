@@ -350,6 +350,10 @@ def _table(path, xy, r, cls=None):
     [
         ("empty", [], "empty"),
         ("text", [], "non-numeric"),
+        # a spreadsheet in a locale with decimal commas; a row with extra cells (genfromtxt
+        # alone printed a line for each of the 560 rows)
+        ("semicolons", [], "is separated by semicolons"),
+        ("ragged", [], "Line #3 (got 8 columns instead of 6); expected the output of `rodshear detect`"),
         ("huge", [], "cannot fit"),
         ("ok", ["--set", "material.phi_mu=8"], "did you mean 'material.phi_mu_deg'"),
         ("ok", ["--set", "test.surcharge_Pa=-5"], "out of range"),
@@ -362,6 +366,12 @@ def test_settle_bad_input(tmp_path, capsys, setup, args, fragment):
         csv.write_text("id,x_m,y_m,r_m,size_class,marker_deg\n")
     elif setup == "text":
         csv.write_text("id,x_m,y_m,r_m,size_class,marker_deg\n0,abc,0.01,0.0025,0,\n1,0.02,0.01,0.0025,0,\n")
+    elif setup == "semicolons":
+        csv.write_text("id;x_m;y_m;r_m;size_class;marker_deg\n" + "".join(f"{k};0,0{k + 1};0,01;0,0025;0;\n"
+                                                                         for k in range(600)))
+    elif setup == "ragged":
+        rows = "".join(f"{k},0.0{k + 1},0.01,0.0025,0,{',1,2' if k else ''}\n" for k in range(600))
+        csv.write_text("id,x_m,y_m,r_m,size_class,marker_deg\n" + rows)
     elif setup == "huge":
         rng = np.random.default_rng(0)
         _table(csv, rng.uniform(0.01, 0.19, (3000, 2)), np.full(3000, 0.0025))

@@ -483,3 +483,7 @@ def test_a_particle_table_saved_by_a_spreadsheet_keeps_its_ids(tmp_path):
     from pipeline.model_stages import read_particle_table  # the settling stage's reader
 
     assert read_particle_table(path)["id"].tolist() == [7, 3]
+    # a spreadsheet in a locale with decimal commas separates by semicolons
+    path.write_text("id;x_px;y_px;r_px\n7;10,0;20,0;5,0\n")
+    with pytest.raises(ImagingError, match="is separated by semicolons"):
+        rods_from_table(path)
