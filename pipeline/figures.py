@@ -389,7 +389,7 @@ def load_shear_run(folder, model: Model | None = None, label: str | None = None)
 
 def read_csv_columns(path) -> dict:
     """A CSV with a header as a dict of columns (floats where every entry parses, else str)."""
-    with open(path, newline="", encoding="utf-8") as fh:
+    with open(path, newline="", encoding="utf-8-sig") as fh:  # "-sig": as a spreadsheet may save it
         rows = list(csv.reader(fh))
     if not rows:
         return {}
@@ -418,12 +418,21 @@ def load_apparatus_record(path) -> dict | None:
     """The lab's apparatus record (``x_m, y_m, shear_force_N_per_m``), or None if absent."""
     if path is None or not Path(path).is_file():
         return None
-    t = read_csv_columns(path)
-    missing = [c for c in ("x_m", "y_m", "shear_force_N_per_m") if c not in t]
-    if missing:
-        from pipeline.errors import ConfigError
+    from pipeline.errors import ConfigError
 
+    t = read_csv_columns(path)
+    if len(t) == 1 and ";" in next(iter(t)):
+        from imaging.io import semicolon_table_message
+
+        raise ConfigError(semicolon_table_message(path))
+    need = ("x_m", "y_m", "shear_force_N_per_m")
+    missing = [c for c in need if c not in t]
+    if missing:
         raise ConfigError(f"{path} lacks column(s) {', '.join(missing)}; expected x_m, y_m, shear_force_N_per_m")
+    text = [c for c in need if t[c].dtype.kind != "f"]
+    if text:
+        raise ConfigError(f"{path}: column {text[0]} has entries that are not numbers; give metres and N/m as plain "
+                          "numbers")
     return t
 
 

@@ -142,6 +142,9 @@ def run_case(case_dir, out_dir, overrides=None, force: bool = False, vector: boo
     photo_before = case / cfg["photos"]["before"]
     during = sorted(cfg["photos"]["during"], key=lambda p: p["x_m"])
     check_photo_sizes(photo_before, [case / p["file"] for p in during])
+    from pipeline.figures import load_apparatus_record
+
+    load_apparatus_record(case / "apparatus.csv")  # read by the figures at the end: refused now, not then
     # the folder is made only once every input has passed its checks; held, so that a second
     # run into it is refused instead of deleting this one's temporaries
     with hold_folder(out):

@@ -252,6 +252,16 @@ def _run_case(toml, photos=("before.png",)):
     return build
 
 
+def _run_case_record(record: bytes):
+    """A case whose apparatus record (read by the figures, at the end of the run) is bad."""
+    def build(tmp):
+        case = _case(tmp, '[photos]\nbefore = "before.png"\n')
+        (case / "apparatus.csv").write_bytes(record)
+        out = tmp / "out"
+        return ["run", str(case), "-o", str(out), "--quiet"], [out]
+    return build
+
+
 def _out_not_creatable(cmd):
     def build(tmp):
         blocker = tmp / "blocker"
@@ -301,6 +311,12 @@ CASES = {
     "toml_x_in_cm": (_run_case('[photos]\nbefore = "before.png"\n[[photos.during]]\nfile = "a.png"\nx_m = 0.4\n',
                                ("before.png", "a.png")),
                      "photos.during[0].x_m = 0.4 m is half the box's width (20 cm) or more"),
+    # the apparatus record, refused before the model runs (it was read only for the figures)
+    "record_semicolons": (_run_case_record(b"x_m;y_m;shear_force_N_per_m\n0,001;0;12,5\n"),
+                          "apparatus.csv is separated by semicolons"),
+    "record_text": (_run_case_record(b"x_m,y_m,shear_force_N_per_m\n0.001,0,12.5 N\n"),
+                    "apparatus.csv: column shear_force_N_per_m has entries that are not numbers"),
+    "record_columns": (_run_case_record(b"x,y,F\n0.001,0,12.5\n"), "apparatus.csv lacks column(s) x_m, y_m"),
     # command-line options and tables
     "detect_roi_length": (_detect_option("--roi", "1,2,3"), "--roi takes x0,y0,x1,y1, got 3 values"),
     "detect_distortion_length": (_detect_option("--distortion", "0.1,0.2,0.3"), "--distortion takes k1 or k1,k2"),
