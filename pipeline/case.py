@@ -16,6 +16,7 @@ from __future__ import annotations
 import copy
 import difflib
 import math
+import re
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -134,10 +135,27 @@ def _show(value: Any) -> str:
     return repr(value) if isinstance(value, (int, float)) else f"{value!s} ({type(value).__name__})"
 
 
+#: a string of numbers with commas between them ("16,8", "0,004"), and a number with a unit ("1cm", "49 kPa")
+_COMMA_NUMBERS = re.compile(r"\s*-?[\d.]+\s*(,\s*-?[\d.]+\s*)+")
+_NUMBER_UNIT = re.compile(r"\s*-?[\d.]+(e-?\d+)?\s*[a-zA-Z%\u00b0]+\s*")
+
+
+def _number_hint(value: Any) -> str:
+    """What a string given for a number probably meant."""
+    if not isinstance(value, str):
+        return ""
+    if _is_number(value):
+        return " (write it without quotes)"
+    if _COMMA_NUMBERS.fullmatch(value):
+        return " (the decimal mark is a point, and a list is written in brackets: [16, 8])"
+    if _NUMBER_UNIT.fullmatch(value):
+        return " (give the bare number: the key's name ends in its unit, e.g. _m, _Pa, _deg)"
+    return ""
+
+
 def _check_number(where: str, value: Any, field: Field, integer: bool) -> float | int:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        hint = " (write it without quotes)" if isinstance(value, str) and _is_number(value) else ""
-        raise ConfigError(f"{where} must be a number, got {_show(value)}{hint}")
+        raise ConfigError(f"{where} must be a number, got {_show(value)}{_number_hint(value)}")
     if integer and not float(value).is_integer():
         raise ConfigError(f"{where} must be a whole number, got {value!r}")
     value = int(value) if integer else float(value)
@@ -182,8 +200,11 @@ def _coerce(where: str, value: Any, field: Field) -> Any:
     if kind in ("floats", "float_or_floats"):
         if kind == "float_or_floats" and not isinstance(value, list):
             return _check_number(where, value, field, integer=False)
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and (not field.lengths or 1 in field.lengths):
+            value = [value]  # one number for a list of one
         if not isinstance(value, list):
-            raise ConfigError(f"{where} must be a list of numbers, e.g. [0.5, 0.9], got {_show(value)}")
+            hint = f" (write [{value.strip()}])" if isinstance(value, str) and _COMMA_NUMBERS.fullmatch(value) else ""
+            raise ConfigError(f"{where} must be a list of numbers in brackets, e.g. [0.5, 0.9], got {_show(value)}{hint}")
         if not value:
             raise ConfigError(f"{where} may not be an empty list ({field.doc})")
         if field.lengths and len(value) not in field.lengths:

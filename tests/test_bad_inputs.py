@@ -292,8 +292,9 @@ CASES = {
     "toml_int_for_bool": (_toml_in_run("[imaging]\nfree_sizes = 1\n"), "imaging.free_sizes must be true or false, got 1"),
     "toml_float_for_int": (_toml_in_run("[run]\nseed = 2.5\n"), "run.seed must be a whole number"),
     "toml_table_for_number": (_toml_in_run("[test]\ndt_s = {value = 1e-7}\n"), "test.dt_s must be a number, got the table"),
-    "toml_number_for_list": (_toml_in_run("[imaging]\ndiameters_cm = 0.5\n"),
-                             "imaging.diameters_cm must be a list of numbers"),
+    "toml_string_for_list": (_toml_in_run('[imaging]\ndiameters_cm = "0.5,0.9"\n'),
+                             "imaging.diameters_cm must be a list of numbers in brackets, e.g. [0.5, 0.9], got the "
+                             "string '0.5,0.9' (write [0.5,0.9])"),
     "toml_string_in_list": (_toml_in_run('[imaging]\ndiameters_cm = [0.5, "0.9"]\n'),
                             "imaging.diameters_cm[1] must be a number"),
     "toml_list_length": (_toml_in_run("[imaging]\nroi_px = [0, 0, 100]\n"), "imaging.roi_px takes 4 numbers"),

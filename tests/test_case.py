@@ -50,6 +50,12 @@ def test_file_and_overrides(tmp_path):
         ("material.preset=yamamoto", "did you mean 'yamamoto_matsuoka'"),
         ("run.seed=1.5", "whole number"),
         ("phi_mu_deg=8", "section.key=value"),
+        # what a number given as text probably meant
+        ("test.x_max_m=0,004", "got the string '0,004' (the decimal mark is a point, and a list is written in brackets"),
+        ("material.phi_mu_deg=16,8", "got the string '16,8' (the decimal mark is a point, and a list is written in"),
+        ("test.surcharge_Pa=49kPa", "got the string '49kPa' (give the bare number: the key's name ends in its unit"),
+        ("test.x_max_m=1 cm", "(give the bare number"),
+        ("imaging.diameters_cm=0.5,0.9", "got the string '0.5,0.9' (write [0.5,0.9])"),
     ],
 )
 def test_bad_overrides_give_one_line_errors(override, fragment):
@@ -122,3 +128,10 @@ def test_a_case_file_in_latin_1_is_refused_with_the_line(tmp_path):
         load_config(case)
     assert str(info.value) == (f"{case} is not UTF-8 text (line 2 holds byte 0xb0, e.g. a degree sign saved as "
                                "Latin-1); save the file as UTF-8")
+
+
+def test_one_number_for_a_list_is_the_list_of_one():
+    cfg = load_config(None, ["imaging.distortion=-0.02", "imaging.diameters_cm=0.5"])
+    assert cfg["imaging"]["distortion"] == [-0.02] and cfg["imaging"]["diameters_cm"] == [0.5]
+    with pytest.raises(ConfigError, match="imaging.roi_px must be a list of numbers in brackets"):
+        load_config(None, ["imaging.roi_px=5"])  # takes 4
