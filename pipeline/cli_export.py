@@ -52,20 +52,38 @@ def _write_csv(path: Path, series: dict) -> None:
 
 
 def run(args) -> int:
-    from dem.lammps_shear import export_shear_deck, run_shear_deck
-    from dem.shear import git_revision, versions
+    from dem.io import LOCK_FILE
     from pipeline.model_stages import contact_law, load_settled
-    from pipeline.stages import write_json
+    from pipeline.stages import hold_folder
 
     cfg = load_config(args.meta, args.set)
     phis = friction_angles(cfg)
     loaded, app, path = load_settled(args.settled)
     law = contact_law(cfg, phis[0])
-    t = cfg["test"]
     out = Path(args.out)
     spacing = args.wall_spacing_mm
     if spacing is not None and not (spacing > 0 and math.isfinite(spacing)):
         raise ConfigError(f"--wall-spacing-mm must be > 0, got {spacing!r}; try 0.1")
+    # held like the other commands' folders: a second export (or run of the deck) into it is
+    # refused. The deck's checks run inside the export, after the folder is made, so a
+    # refused export takes away a folder it made that holds only the lock.
+    created = not out.exists()
+    try:
+        with hold_folder(out):
+            return _export(args, cfg, phis, loaded, app, path, law, out, spacing)
+    except BaseException:
+        if created and out.is_dir() and [p.name for p in out.iterdir()] == [LOCK_FILE]:
+            (out / LOCK_FILE).unlink()
+            out.rmdir()
+        raise
+
+
+def _export(args, cfg, phis, loaded, app, path, law, out, spacing) -> int:
+    from dem.lammps_shear import export_shear_deck, run_shear_deck
+    from dem.shear import git_revision, versions
+    from pipeline.stages import write_json
+
+    t = cfg["test"]
     info = export_shear_deck(loaded.state, app, law, out, rate=t["rate_m_per_s"], x_max=t["x_max_m"],
                              surcharge_Pa=t["surcharge_Pa"], dt=t["dt_s"], record_every=t["record_every_m"],
                              ramp=t["ramp_m"], reference_overlaps=args.reference_overlaps,

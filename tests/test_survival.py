@@ -556,3 +556,30 @@ def test_rodshear_run_into_a_folder_another_run_writes_exits_2_and_touches_nothi
     assert err.count("\n") == 0 and err.startswith("rodshear run: error: ")
     assert "being written by another rodshear process" in err and "-o" in err
     assert [p.name for p in out.iterdir()] == [dem_io.LOCK_FILE]
+
+
+def test_export_lammps_holds_its_folder_and_a_refused_export_leaves_none(small, tmp_path, capsys):
+    """export-lammps writes a deck and, with --run, LAMMPS's record into its folder: a second
+    export into a folder another rodshear process writes is refused, touching nothing; an
+    export refused by the deck's own checks leaves no folder behind."""
+    from pipeline.cli import main
+
+    state, app, law = small
+    meta = {"apparatus": {f: getattr(app, f) for f in app.__dataclass_fields__}}
+    settled = tmp_path / "settled"
+    settled.mkdir()
+    dem_io.save_state(settled / "state.npz", state, law=law, metadata=meta)
+    out = tmp_path / "deck"  # the settled rods keep reference overlaps, which the deck shrinks
+    with _held_by_another_process(out):
+        code = main(["export-lammps", str(settled), "-o", str(out), "--quiet", "--reference-overlaps", "shrink"])
+        err = capsys.readouterr().err.strip()
+        assert code == 2 and err.count("\n") == 0 and "being written by another rodshear process" in err
+        assert [p.name for p in out.iterdir()] == [dem_io.LOCK_FILE]
+    # the holder is gone
+    assert main(["export-lammps", str(settled), "-o", str(out), "--quiet", "--reference-overlaps", "shrink"]) == 0
+    assert (out / "in.shear").is_file()
+    capsys.readouterr()
+    refused = tmp_path / "refused"  # the default, --reference-overlaps error, refuses them
+    code = main(["export-lammps", str(settled), "-o", str(refused), "--quiet"])
+    assert code == 2 and "reference overlaps" in capsys.readouterr().err
+    assert not refused.exists()
