@@ -37,7 +37,41 @@ def run(args) -> int:
     summary = run_case(case, out, overrides=args.set, force=args.force, vector=args.vector, progress_factory=bars)
     for st in summary["stages"]:
         print(f"  {st['name']:<14} {st['status']:<8} {st['wall_time_s']:7.1f} s  -> {st['folder']}")
+    for line in results_lines(summary):
+        print(line)
     for w in summary["warnings"]:
         print(f"warning: {w}")
     print(f"done in {summary['wall_time_s']:.1f} s; report: {out / 'report.html'}")
     return 0
+
+
+def results_lines(summary: dict) -> list[str]:
+    """The run's main figures, one line per shear test and per compared photo (the report
+    has them all): peak and residual stress ratio, dilatancy, energy balance; correlation
+    of the displacement fields and share of rotation signs that agree."""
+    import json
+    import math
+
+    from pipeline.figures import read_csv_columns
+
+    lines = []
+    for st in summary["stages"]:
+        folder = Path(st["folder"])
+        if st["name"].startswith("shear_") and (folder / "summary.json").is_file():
+            s = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
+            lines.append(f"  {st['name'].replace('_', ' ')}: peak (t/s)a {s['peak_ratio_apparent']:.3f} at x = "
+                         f"{s['x_peak_m'] * 1e3:.2f} mm, residual {s['residual_ratio_apparent']:.3f}, max dy/dx "
+                         f"{s['max_dilatancy_rate']:.3f}, energy balance error {s['max_energy_error']:.1e} of the external work")
+        elif st["name"] == "compare" and (folder / "metrics.csv").is_file():
+            m = read_csv_columns(folder / "metrics.csv")
+            for x in sorted(set(m["x_m"].tolist())):
+                at = {str(r): k for k, r in enumerate(m["region"]) if m["x_m"][k] == x}
+                if "all" not in at:
+                    continue
+                k = at["all"]
+                low = f" (lower half {m['correlation'][at['lower']]:.3f})" if "lower" in at else ""
+                signs = m["rotation_sign_agreement"][k]
+                lines.append(f"  photo at x = {x * 1e3:.1f} mm: displacements correlate at {m['correlation'][k]:.3f}"
+                             f"{low} over {int(m['n'][k])} rods"
+                             + (f", rotation signs agree for {100 * signs:.0f}%" if math.isfinite(signs) else ""))
+    return (["results (all of them in the report):"] + lines) if lines else []

@@ -180,3 +180,27 @@ def test_photos_beyond_the_test_are_tracked_not_compared(ran, case, tmp_path):
     assert set(np.round(metrics["x_m"], 6)) == {0.002}
     assert (out / "track" / "tracks_x040.csv").is_file()  # the photo is still tracked
     assert "not compared" in (out / "report.html").read_text(encoding="utf-8")
+
+
+def test_the_run_prints_its_main_figures(ran):
+    """rodshear run ends with one line per shear test and per compared photo, read from the
+    shear test's summary and the comparison's metrics."""
+    import json
+
+    from pipeline.cli_run import results_lines
+
+    stages = [{"name": "shear_phi16", "folder": str(ran / "shear_phi16")}, {"name": "compare", "folder": str(ran / "compare")}]
+    lines = results_lines({"stages": stages})
+    s = json.loads((ran / "shear_phi16" / "summary.json").read_text())
+    assert lines[0].startswith("results")
+    assert lines[1] == (f"  shear phi16: peak (t/s)a {s['peak_ratio_apparent']:.3f} at x = {s['x_peak_m'] * 1e3:.2f} mm, "
+                        f"residual {s['residual_ratio_apparent']:.3f}, max dy/dx {s['max_dilatancy_rate']:.3f}, "
+                        f"energy balance error {s['max_energy_error']:.1e} of the external work")
+    metrics = _csv(ran / "compare" / "metrics.csv")
+    for line, x in zip(lines[2:], PHOTO_X):
+        row = metrics[(metrics["region"] == "all") & np.isclose(metrics["x_m"], x)][0]
+        low = metrics[(metrics["region"] == "lower") & np.isclose(metrics["x_m"], x)][0]
+        assert line.startswith(f"  photo at x = {x * 1e3:.1f} mm: displacements correlate at {row['correlation']:.3f} "
+                               f"(lower half {low['correlation']:.3f}) over {int(row['n'])} rods")
+    assert len(lines) == 2 + len(PHOTO_X)
+    assert results_lines({"stages": []}) == []
