@@ -972,7 +972,9 @@ class TrackResult:
     xy1_px : ndarray of shape (N, 2)
         Centres in the later photo [px]; NaN where not linked.
     d_px : ndarray of shape (N, 2)
-        Displacement in the photo (dx, dy) [px, y down]; NaN where not linked.
+        Displacement in the photo (dx, dy) [px, y down]; NaN where not linked. Where the
+        camera's motion was measured (``fixed_mask`` of :func:`track`) it is removed here,
+        from ``d_m`` and from the rotations, so ``d_px`` is then not ``xy1_px - xy0_px``.
     dtheta_deg : ndarray of shape (N,)
         Rotation [deg], counter-clockwise on screen positive, in (-180, 180]; NaN where
         not linked.  From the fit of the rod's face (texture and marker); the marker

@@ -6,6 +6,9 @@ Writes TRACKS.csv with one row per rod and later photo: frame, file, id, x_px, y
 refused), zncc, uniqueness, ..., and the incremental motion since the previous photo.
 Refused links have empty displacements.  Later photos come from the command line or
 from ``[[photos.during]]`` of the case file (--meta), whose ``x_m`` serve as priors.
+With ``--set imaging.correct_camera_motion=true`` the camera's own motion between the
+photos is measured beside the upper half and removed from dx, dy and dtheta (x1_px,
+y1_px stay where the rod is seen).
 """
 
 from __future__ import annotations
