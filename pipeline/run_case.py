@@ -44,6 +44,9 @@ log = logging.getLogger(__name__)
 #: Share of the rods of the first photo that must link in a later photo; below it the photo
 #: probably shows another specimen and the report says so.
 MIN_LINKED_SHARE = 0.5
+#: the lower half's displacement tracked in a photo may differ from its x_m by this share
+#: (renderer laboratory: its rods lag the box by 2-3 %) before the run warns
+SHIFT_MISMATCH_FRAC = 0.25
 
 
 def phi_tag(phi: float) -> str:
@@ -202,6 +205,9 @@ def _run_chain(case: Path, cfg: dict, out: Path, photo_before: Path, during: lis
             if item["linked_share"] < MIN_LINKED_SHARE:
                 warnings.append(f"photo {item['file']}: only {item['linked']} of {item['rods']} rods could be linked "
                                 "to the photo before shearing; it may show another specimen")
+            note = shift_note(item)
+            if note:
+                warnings.append(note)
             if "camera" in item and not item["camera"]["measured"]:
                 warnings.append(f"photo {item['file']}: the camera's motion could not be measured "
                                 f"({item['camera']['note']}); its tracks are not corrected for it")
@@ -460,6 +466,7 @@ def _track(photo_before: Path, photos: list[Path], during: list[dict], particles
            folder: Path) -> dict:
     from imaging.io import read_image
     from imaging.track import rods_from_table, track_series
+    from pipeline.model_stages import read_particle_table
 
     before = read_image(photo_before)
     afters = []
@@ -473,15 +480,41 @@ def _track(photo_before: Path, photos: list[Path], during: list[dict], particles
     fixed = camera_mask(cfg, before.shape, rods)
     results = track_series(before, afters, rods, fixed_mask=fixed)
     photos_info = []
+    table = read_particle_table(particles)
     for p, d, res in zip(photos, during, results):
         res.write_csv(folder / f"tracks_{photo_tag(d['x_m'])}.csv")
         linked = int(np.count_nonzero(res.linked))
         photos_info.append({"file": p.name, "x_m": d["x_m"], "rods": len(res), "linked": linked,
-                            "linked_share": linked / max(1, len(res))})
+                            "linked_share": linked / max(1, len(res)),
+                            "lower_half_dx_m": lower_half_shift(res, table, cfg["apparatus"]["lower_depth_m"])})
         if fixed is not None:
             photos_info[-1]["camera"] = res.summary["camera"]
             log.info("%s: %s", p.name, camera_note(res.summary["camera"]))
     return {"photos": photos_info}
+
+
+def lower_half_shift(res, table: dict, lower_depth_m: float) -> float:
+    """Median horizontal displacement [m] of the linked rods well inside the lower half
+    (centres a largest diameter below the shear plane) in a tracked photo; NaN if none.
+
+    ``res`` is the photo's :class:`imaging.track.TrackResult`, ``table`` the particle
+    table of the photo before (:func:`pipeline.model_stages.read_particle_table`)."""
+    ids = table["id"] if "id" in table else np.arange(len(table["y_m"]))  # as rods_from_table numbers them
+    y_of = dict(zip(np.asarray(ids).astype(int).tolist(), np.asarray(table["y_m"], float).tolist()))
+    margin = 2.0 * float(np.max(table["r_m"]))
+    y = np.array([y_of.get(int(i), np.nan) for i in res.ids])
+    deep = res.linked & (y < lower_depth_m - margin) & np.isfinite(res.d_m[:, 0])
+    return float(np.median(res.d_m[deep, 0])) if deep.any() else float("nan")
+
+
+def shift_note(item: dict) -> str | None:
+    """A warning where a photo's tracked lower half did not move by its ``x_m`` (photos
+    swapped, x_m mistyped, or the box sheared the other way); None where it did."""
+    x, dx = item["x_m"], item.get("lower_half_dx_m", float("nan"))
+    if not (x > 0 and np.isfinite(dx)) or abs(dx - x) <= SHIFT_MISMATCH_FRAC * x:
+        return None
+    return (f"photo {item['file']}: the lower half moved {dx * 1e3:.2f} mm in it, but its x_m is {x * 1e3:.2f} mm: "
+            "check the photos' x_m (swapped photos? the box sheared the other way?); the model is compared at x_m")
 
 
 def camera_mask(cfg: dict, shape, rods):

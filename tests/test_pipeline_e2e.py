@@ -204,3 +204,22 @@ def test_the_run_prints_its_main_figures(ran):
                                f"(lower half {low['correlation']:.3f}) over {int(row['n'])} rods")
     assert len(lines) == 2 + len(PHOTO_X)
     assert results_lines({"stages": []}) == []
+
+
+def test_photos_whose_lower_half_did_not_move_by_their_x_m_are_warned_about(case, ran, tmp_path):
+    """The tracked lower half moves with the box (this laboratory's rods lag it by 2-3 %): two
+    photos with their x_m swapped are each said to have moved by the other's."""
+    from pipeline.run_case import _track, load_case, shift_note
+
+    cfg, _ = load_case(case, [])
+    photos = [case / f"x{round(x * 1e4):03d}.jpg" for x in PHOTO_X]
+    kept = _track(case / "before.jpg", photos, [{"x_m": x} for x in PHOTO_X], ran / "detect" / "particles.csv", cfg,
+                  tmp_path)
+    for item, x in zip(kept["photos"], PHOTO_X):
+        assert abs(item["lower_half_dx_m"] - x) < 0.05 * x and shift_note(item) is None
+    swapped = _track(case / "before.jpg", photos, [{"x_m": x} for x in PHOTO_X[::-1]], ran / "detect" / "particles.csv",
+                     cfg, tmp_path)
+    notes = [shift_note(item) for item in swapped["photos"]]
+    assert notes[0].startswith(f"photo x020.jpg: the lower half moved {kept['photos'][0]['lower_half_dx_m'] * 1e3:.2f} "
+                               "mm in it, but its x_m is 4.00 mm: check the photos' x_m (swapped photos?")
+    assert notes[1] is not None and "its x_m is 2.00 mm" in notes[1]
