@@ -70,7 +70,7 @@ class PixelFrame:
     def to_physical(self, xy_px) -> np.ndarray:
         """Photo pixel positions (N, 2) -> physical positions (N, 2) [m]."""
         xy = np.asarray(xy_px, float)
-        u = xy if self.lens.is_identity else self.lens.undistort(xy, self.image_shape)
+        u = self.lens.undistort(xy, self.image_shape)
         ox, oy = self.origin_px
         return np.stack([(u[..., 0] - ox) / self.px_per_m, (oy - u[..., 1]) / self.px_per_m], axis=-1)
 
@@ -79,7 +79,7 @@ class PixelFrame:
         xy = np.asarray(xy_m, float)
         ox, oy = self.origin_px
         u = np.stack([ox + xy[..., 0] * self.px_per_m, oy - xy[..., 1] * self.px_per_m], axis=-1)
-        return u if self.lens.is_identity else self.lens.distort(u, self.image_shape)
+        return self.lens.distort(u, self.image_shape)
 
 
 def find_checkerboard(image: np.ndarray, pattern: tuple[int, int]) -> np.ndarray:

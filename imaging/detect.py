@@ -1117,8 +1117,8 @@ def detect(
     # lens and box frame (undistorted pixels)
     k = tuple(float(v) for v in distortion) + (0.0,) * (2 - len(distortion))
     lens = LensModel(k[0], k[1])
-    xy_u = lens.undistort(xy, grey.shape) if not lens.is_identity else xy.copy()
-    m_rad, m_tan = lens.magnification(xy_u, grey.shape) if not lens.is_identity else (np.ones(len(xy)), np.ones(len(xy)))
+    xy_u = lens.undistort(xy, grey.shape)
+    m_rad, m_tan = lens.magnification(xy_u, grey.shape)
     mag = np.sqrt(m_rad * m_tan)  # apparent radius of the (slightly elliptic) face
     r_u = r_fit / mag
     # a camera turned about its axis turns the box in the photo: the floor the lowest rods
@@ -1134,7 +1134,7 @@ def detect(
             log.warning("the box floor is tilted by %.2f deg in the photo; with a given ROI the frame is not "
                         "levelled (leave out --roi to level it)", -math.degrees(b_roi))
         corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)
-        cu = lens.undistort(corners, grey.shape) if not lens.is_identity else corners
+        cu = lens.undistort(corners, grey.shape)
         left, right, bottom = float(cu[:, 0].min()), float(cu[:, 0].max()), float(cu[:, 1].max())
         top = float(cu[:, 1].min())
     else:
@@ -1232,7 +1232,7 @@ def detect(
     roi_u = np.array([[left, top], [right, top], [right, bottom], [left, bottom]])
     if beta:
         roi_u = level(roi_u, -beta, centre)
-    roi_poly = lens.distort(roi_u, grey.shape) if not lens.is_identity else roi_u
+    roi_poly = lens.distort(roi_u, grey.shape)
     t_cls = time.perf_counter()
 
     if markers:
@@ -1242,7 +1242,7 @@ def detect(
             # to ~1 deg near the corners at k1 = -0.02): report the physical direction
             a = np.radians(np.nan_to_num(mdeg))
             tip = xy + 0.5 * r_px[:, None] * np.column_stack([np.cos(a), -np.sin(a)])
-            tip_u = lens.undistort(tip, grey.shape) if not lens.is_identity else tip
+            tip_u = lens.undistort(tip, grey.shape)
             d_u = (level(tip_u, beta, centre) if beta else tip_u) - xy_u
             mdeg = np.where(np.isfinite(mdeg), np.mod(np.degrees(np.arctan2(-d_u[:, 1], d_u[:, 0])), 360.0), np.nan)
     else:

@@ -213,17 +213,26 @@ class LensModel:
         return c, n
 
     def distort(self, xy_px, shape) -> np.ndarray:
-        """Ideal -> photo positions, array (..., 2) in pixels, for an image of `shape`."""
+        """Ideal -> photo positions, array (..., 2) in pixels, for an image of `shape`
+        (a float copy where the lens is the identity)."""
+        if self.is_identity:
+            return np.array(xy_px, dtype=float)
         c, n = self.center_norm(shape)
         return distort_px(xy_px, self.k, c, n)
 
     def undistort(self, xy_px, shape) -> np.ndarray:
-        """Photo -> ideal positions, array (..., 2) in pixels, for an image of `shape`."""
+        """Photo -> ideal positions, array (..., 2) in pixels, for an image of `shape`
+        (a float copy where the lens is the identity)."""
+        if self.is_identity:
+            return np.array(xy_px, dtype=float)
         c, n = self.center_norm(shape)
         return undistort_px(xy_px, self.k, c, n)
 
     def magnification(self, xy_px, shape) -> tuple[np.ndarray, np.ndarray]:
         """Local (radial, tangential) magnification at ideal points, see :func:`magnification`."""
+        if self.is_identity:
+            ones = np.ones(np.shape(xy_px)[:-1])
+            return ones, ones.copy()
         c, n = self.center_norm(shape)
         return magnification(xy_px, self.k, c, n)
 

@@ -1679,11 +1679,11 @@ def _physical(rods: Rods, xy1: np.ndarray, shape) -> np.ndarray:
     if rods.px_per_m is None or not rods.px_per_m > 0:
         return np.full((len(rods.r_px), 2), np.nan)
     lens = _lens(rods.lens_k)
-    u0 = rods.xy_px if lens.is_identity else lens.undistort(rods.xy_px, shape)
+    u0 = lens.undistort(rods.xy_px, shape)
     fin = np.all(np.isfinite(xy1), axis=1)
     u1 = np.full_like(xy1, np.nan)
     if fin.any():
-        u1[fin] = xy1[fin] if lens.is_identity else lens.undistort(xy1[fin], shape)
+        u1[fin] = lens.undistort(xy1[fin], shape)
     d = u1 - u0
     if rods.tilt_deg:
         from imaging.detect import level
@@ -1767,7 +1767,7 @@ def upper_box_mask(shape, rods: Rods, lower_depth_m: float) -> np.ndarray:
     beta = -math.radians(rods.tilt_deg)
 
     def box_frame(p):
-        return level(p if lens.is_identity else lens.undistort(p, (h, w)), beta, centre)
+        return level(lens.undistort(p, (h, w)), beta, centre)
 
     v = box_frame(rods.xy_px)
     r = rods.r_px
@@ -1853,8 +1853,7 @@ def camera_motion(before_grey: np.ndarray, after_grey: np.ndarray, mask: np.ndar
     p = np.column_stack([xs, ys]).astype(float) * 8.0
     q = p @ warp[:, :2].T + warp[:, 2]
     lens = _lens(lens_k)
-    if not lens.is_identity:
-        p, q = lens.undistort(p, (h, w)), lens.undistort(q, (h, w))
+    p, q = lens.undistort(p, (h, w)), lens.undistort(q, (h, w))
     pc, qc = p - p.mean(axis=0), q - q.mean(axis=0)
     phi = math.atan2(float(np.sum(pc[:, 0] * qc[:, 1] - pc[:, 1] * qc[:, 0])), float(np.sum(pc * qc)))
     rot = np.array([[math.cos(phi), -math.sin(phi)], [math.sin(phi), math.cos(phi)]])
