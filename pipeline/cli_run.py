@@ -47,8 +47,9 @@ def run(args) -> int:
 
 def results_lines(summary: dict) -> list[str]:
     """The run's main figures, one line per shear test and per compared photo (the report
-    has them all): peak and residual stress ratio, dilatancy, energy balance; correlation
-    of the displacement fields and share of rotation signs that agree."""
+    has them all): peak and residual stress ratio, dilatancy, energy balance; the camera's
+    motion where it was measured and removed; correlation of the displacement fields and
+    share of rotation signs that agree."""
     import json
     import math
 
@@ -62,6 +63,12 @@ def results_lines(summary: dict) -> list[str]:
             lines.append(f"  {st['name'].replace('_', ' ')}: peak (t/s)a {s['peak_ratio_apparent']:.3f} at x = "
                          f"{s['x_peak_m'] * 1e3:.2f} mm, residual {s['residual_ratio_apparent']:.3f}, max dy/dx "
                          f"{s['max_dilatancy_rate']:.3f}, energy balance error {s['max_energy_error']:.1e} of the external work")
+        elif st["name"] == "track" and (folder / "stage.json").is_file():
+            from pipeline.run_case import camera_note
+
+            value = json.loads((folder / "stage.json").read_text(encoding="utf-8")).get("value") or {}
+            lines += [f"  photo {item['file']}: {camera_note(item['camera'])}" for item in value.get("photos", [])
+                      if item.get("camera", {}).get("measured")]
         elif st["name"] == "compare" and (folder / "metrics.csv").is_file():
             m = read_csv_columns(folder / "metrics.csv")
             for x in sorted(set(m["x_m"].tolist())):

@@ -468,6 +468,14 @@ def test_the_command_line_and_the_case_run_remove_a_camera_motion(moved_camera, 
     assert cam["measured"] and cam["dx_px"] == pytest.approx(5.3, abs=0.05)
     ok_run, d_run = table(tmp_path / "track" / "tracks_x040.csv")
     assert np.array_equal(ok_run, ok) and np.allclose(d_run[ok], d[ok], atol=2e-6)  # the table keeps 1e-4 px
+    # and the run's closing lines say so
+    import json
+
+    from pipeline.cli_run import results_lines
+
+    (tmp_path / "track" / "stage.json").write_text(json.dumps({"value": value}))
+    lines = results_lines({"stages": [{"name": "track", "folder": str(tmp_path / "track")}]})
+    assert len(lines) == 2 and lines[1].startswith("  photo after.png: the camera moved by (5.3")
 
 
 def test_a_particle_table_saved_by_a_spreadsheet_keeps_its_ids(tmp_path):
