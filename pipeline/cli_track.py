@@ -42,7 +42,8 @@ def run(args) -> int:
     from imaging.io import read_image, write_csv_atomic
     from imaging.track import SERIES_COLUMNS, TRACK_COLUMNS, detect_rods, rods_from_table, track_series
     from pipeline.case import load_config
-    from pipeline.run_case import camera_mask, camera_note
+    from pipeline.model_stages import read_particle_table
+    from pipeline.run_case import camera_mask, camera_note, lower_half_shift, shift_note
 
     cfg = load_config(args.meta, args.set)
     img_cfg = cfg["imaging"]
@@ -67,10 +68,12 @@ def run(args) -> int:
     if args.particles:
         rods = rods_from_table(args.particles, lens_k=img_cfg["distortion"],
                                px_per_m=px_per_cm * 100.0 if px_per_cm is not None else None)
+        table = read_particle_table(args.particles)
     else:
-        rods, _det = detect_rods(before, px_per_cm=px_per_cm, diameters_cm=img_cfg["diameters_cm"],
-                                 free_sizes=img_cfg["free_sizes"], distortion=img_cfg["distortion"],
-                                 roi_px=img_cfg["roi_px"], box_width_m=cfg["apparatus"]["width_m"])
+        rods, det = detect_rods(before, px_per_cm=px_per_cm, diameters_cm=img_cfg["diameters_cm"],
+                                free_sizes=img_cfg["free_sizes"], distortion=img_cfg["distortion"],
+                                roi_px=img_cfg["roi_px"], box_width_m=cfg["apparatus"]["width_m"])
+        table = {"id": rods.ids, "y_m": det.xy_m[:, 1], "r_m": det.r_m}
     images = [read_image(a) for a in afters]
     ppm = rods.px_per_m
     # the box's x axis on screen (y down), turned by the tilt the frame was levelled by
@@ -85,7 +88,7 @@ def run(args) -> int:
     for k, (name, res) in enumerate(zip(afters, results)):
         rows += [[k + 1, Path(name).name] + r for r in res.rows()]
     write_csv_atomic(out, header, rows)
-    for name, res in zip(afters, results):
+    for name, res, x_m in zip(afters, results, shifts_m):
         s = res.summary
         bad = {k: v for k, v in s["status_counts"].items() if k != "ok" and v}
         text = f"{Path(name).name}: {s['n_linked']} of {s['n_rods']} rods linked"
@@ -94,6 +97,11 @@ def run(args) -> int:
         print(text)
         if fixed is not None:
             print(("" if s["camera"]["measured"] else "warning: ") + camera_note(s["camera"]))
+        if x_m is not None and rods.px_per_m is not None:
+            note = shift_note({"file": Path(name).name, "x_m": x_m,
+                               "lower_half_dx_m": lower_half_shift(res, table, cfg["apparatus"]["lower_depth_m"])})
+            if note:
+                print(f"warning: {note}")
         if "warning" in s:
             print(f"warning: {s['warning']}")
     if args.verbose_json:

@@ -207,7 +207,7 @@ def _run_chain(case: Path, cfg: dict, out: Path, photo_before: Path, during: lis
                                 "to the photo before shearing; it may show another specimen")
             note = shift_note(item)
             if note:
-                warnings.append(note)
+                warnings.append(f"{note}; the model is compared at x_m")
             if "camera" in item and not item["camera"]["measured"]:
                 warnings.append(f"photo {item['file']}: the camera's motion could not be measured "
                                 f"({item['camera']['note']}); its tracks are not corrected for it")
@@ -514,7 +514,7 @@ def shift_note(item: dict) -> str | None:
     if not (x > 0 and np.isfinite(dx)) or abs(dx - x) <= SHIFT_MISMATCH_FRAC * x:
         return None
     return (f"photo {item['file']}: the lower half moved {dx * 1e3:.2f} mm in it, but its x_m is {x * 1e3:.2f} mm: "
-            "check the photos' x_m (swapped photos? the box sheared the other way?); the model is compared at x_m")
+            "check the photos' x_m (swapped photos? the box sheared the other way?)")
 
 
 def camera_mask(cfg: dict, shape, rods):

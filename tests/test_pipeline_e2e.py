@@ -206,9 +206,10 @@ def test_the_run_prints_its_main_figures(ran):
     assert results_lines({"stages": []}) == []
 
 
-def test_photos_whose_lower_half_did_not_move_by_their_x_m_are_warned_about(case, ran, tmp_path):
+def test_photos_whose_lower_half_did_not_move_by_their_x_m_are_warned_about(case, ran, tmp_path, capsys):
     """The tracked lower half moves with the box (this laboratory's rods lag it by 2-3 %): two
-    photos with their x_m swapped are each said to have moved by the other's."""
+    photos with their x_m swapped are each said to have moved by the other's, by the run's
+    tracking stage and by rodshear track."""
     from pipeline.run_case import _track, load_case, shift_note
 
     cfg, _ = load_case(case, [])
@@ -223,3 +224,7 @@ def test_photos_whose_lower_half_did_not_move_by_their_x_m_are_warned_about(case
     assert notes[0].startswith(f"photo x020.jpg: the lower half moved {kept['photos'][0]['lower_half_dx_m'] * 1e3:.2f} "
                                "mm in it, but its x_m is 4.00 mm: check the photos' x_m (swapped photos?")
     assert notes[1] is not None and "its x_m is 2.00 mm" in notes[1]
+    capsys.readouterr()
+    assert main(["track", str(case / "before.jpg"), str(photos[0]), "-o", str(tmp_path / "t.csv"), "--meta",
+                 str(case / "case.toml"), "--shift-cm", "0.4", "--quiet"]) == 0
+    assert f"warning: {notes[0]}" in capsys.readouterr().out.splitlines()
