@@ -925,6 +925,24 @@ def _quality(fit: CircleFit, shape) -> tuple[np.ndarray, np.ndarray]:
     return q * np.clip(1.0 - cut, 0.0, 1.0), cut
 
 
+def _cut_by_the_edges(fit: CircleFit, shape, r_lo: float, r_hi: float, r_small: float) -> dict:
+    """Rods left out because the photo's edge cuts them (more than :data:`config.EDGE_CUT_R`
+    of a radius outside it), per side: fits of a rod's size, one per place."""
+    h, w = shape[:2]
+    x, y, r = fit.xy_px[:, 0], fit.xy_px[:, 1], fit.r_px
+    _q, cut = _quality(fit, shape)
+    idx = np.nonzero(fit.ok & (cut > C.EDGE_CUT_R) & (r >= r_lo) & (r <= r_hi))[0]
+    places: list[int] = []  # competing fits of one rod count once
+    for i in idx:
+        if all(math.hypot(x[i] - x[j], y[i] - y[j]) > r_small for j in places):
+            places.append(i)
+    out = {"left": 0, "right": 0, "top": 0, "bottom": 0}
+    for i in places:
+        beyond = {"left": r[i] - x[i], "right": x[i] + r[i] - w, "top": r[i] - y[i], "bottom": y[i] + r[i] - h}
+        out[max(beyond, key=beyond.get)] += 1
+    return out
+
+
 def _concat_fits(a: CircleFit, b: CircleFit) -> CircleFit:
     return CircleFit(*(np.concatenate([getattr(a, f), getattr(b, f)]) for f in
                        ("xy_px", "r_px", "inlier_frac", "rms_px", "ok", "face_level", "r_half_px")))
@@ -1103,6 +1121,7 @@ def detect(
     if fit is None:
         raise ImagingError("no rods found in the photo (no round bright faces on a dark background)")
     fit, keep, q = _select(fs, fit, grey.shape, 0.6 * r_small, 1.5 * r_max)
+    edge_cut = _cut_by_the_edges(fit, grey.shape, 0.6 * r_small, 1.5 * r_max, r_small)
     if keep.size == 0:
         if nominal and px_per_cm is not None:
             _raise_no_match(estimate_sizes(), px_per_cm, d_nom_cm)
@@ -1262,6 +1281,11 @@ def detect(
         warnings.append(f"the rod outlines are unsharp (a median {100 * sharp:.0f} % of the edge rays agree with each "
                         "fitted circle; sharp photos give 86-99 %): blur makes detection miss rods, so some may be "
                         "missing; check the overlay, or use a sharper photo")
+    if sum(edge_cut.values()) >= C.EDGE_CUT_WARN_RODS:
+        sides = ", ".join(f"{n} at the {side}" for side, n in edge_cut.items() if n)
+        # a rod mostly outside leaves no trace to count: the count is a lower bound
+        warnings.append(f"the photo cuts through the specimen: at least {sum(edge_cut.values())} rods are cut by its "
+                        f"edges ({sides}) and left out, so a model built from it misses them; photograph the whole box")
     warnings = [w for w in warnings if w]
     for w in warnings:
         log.warning("%s", w)

@@ -14,6 +14,8 @@ Angles: counter-clockwise as seen on screen, 0 deg = +x, in [0, 360).  On screen
 
 from __future__ import annotations
 
+import warnings
+
 import cv2
 import numpy as np
 
@@ -158,8 +160,10 @@ def _refine(flat, cx, cy, r, phi0):
     # face level across each row: a straight line through both window ends, so that a
     # brightness gradient across the stripe (highlight, shading) does not pull the centroid
     m = max(2, nv // 8)
-    left = np.nanmean(P[:, :, :m], axis=2)
-    right = np.nanmean(P[:, :, -m:], axis=2)
+    with warnings.catch_warnings():  # rows off the photo (a rod at its edge): all NaN, no level
+        warnings.simplefilter("ignore", RuntimeWarning)
+        left = np.nanmean(P[:, :, :m], axis=2)
+        right = np.nanmean(P[:, :, -m:], axis=2)
     tt = np.linspace(0.0, 1.0, nv)[None, None, :]
     base = left[:, :, None] * (1 - tt) + right[:, :, None] * tt
     w = np.maximum(base - P, 0.0)

@@ -292,3 +292,25 @@ def test_an_unsharp_photo_is_warned_about(photo30, caplog):
     assert [w for w in res.summary["warnings"] if w.startswith("the rod outlines are unsharp")]   # ... and said so
     assert any("unsharp" in r.getMessage() for r in caplog.records)
     assert "warning: the rod outlines are unsharp" in res.summary_text()
+
+
+def test_a_photo_that_cuts_through_the_specimen_is_warned_about(photo30):
+    """Cropped into the rods, a photo loses those its edges cut, with no other sign (the
+    renderer photo cut 15 px into its rods on every side: the rods that lie across the edges
+    are not found); a crop that keeps every rod whole passes."""
+    t = photo30.truth
+    x, y, r = np.asarray(t["x_px"]), np.asarray(t["y_px"]), np.asarray(t["r_px"])
+    x0, x1, y0, y1 = int((x - r).min()), int((x + r).max()), int((y - r).min()), int((y + r).max())
+    whole = detect(photo30.image[y0 - 3:y1 + 3, x0 - 3:x1 + 3], px_per_cm=30.0)
+    assert len(whole) == len(x) and not [w for w in whole.summary["warnings"] if "cuts through" in w]
+    m = 15
+    cut = detect(photo30.image[y0 + m:y1 - m, x0 + m:x1 - m], px_per_cm=30.0)
+    # rods with more than a quarter radius beyond an edge are left out (config.EDGE_CUT_R)
+    beyond = np.max([x0 + m - (x - r), x + r - (x1 - m), y0 + m - (y - r), y + r - (y1 - m)], axis=0)
+    across = beyond > 0.25 * r
+    assert len(cut) <= len(x) - 0.8 * across.sum()
+    said = [w for w in cut.summary["warnings"] if w.startswith("the photo cuts through the specimen: at least ")]
+    assert len(said) == 1, cut.summary["warnings"]
+    # a lower bound (a rod mostly outside leaves nothing to count): measured 29 of the 76 lost
+    n_said = int(said[0].split("at least ")[1].split(" rods")[0])
+    assert 10 <= n_said <= len(x) - len(cut), (n_said, len(x) - len(cut))
