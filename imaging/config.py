@@ -114,7 +114,7 @@ FREE_RADIUS_BIAS_CM = 0.017
 EDGE_CUT_R = 0.25
 #: this many rods cut by the photo's edges (so left out) make detection warn that the photo
 #: cuts through the specimen (counted: a tight crop of the sample photo 1; cut 15 px into
-#: its rods 93 of the 87 lost; the renderer photo at 30 px/cm cut so, 29 of its 76 lost)
+#: its rods 89 against the 87 lost; the renderer photo at 30 px/cm cut so, 29 of its 76 lost)
 EDGE_CUT_WARN_RODS = 3
 
 # --- size estimate (free sizes or unknown scale) -------------------------------------------

@@ -934,7 +934,7 @@ def _cut_by_the_edges(fit: CircleFit, shape, r_lo: float, r_hi: float, r_small: 
     idx = np.nonzero(fit.ok & (cut > C.EDGE_CUT_R) & (r >= r_lo) & (r <= r_hi))[0]
     places: list[int] = []  # competing fits of one rod count once
     for i in idx:
-        if all(math.hypot(x[i] - x[j], y[i] - y[j]) > r_small for j in places):
+        if all(math.hypot(x[i] - x[j], y[i] - y[j]) > max(r[i], r[j]) for j in places):
             places.append(i)
     out = {"left": 0, "right": 0, "top": 0, "bottom": 0}
     for i in places:
@@ -1283,8 +1283,8 @@ def detect(
                         "missing; check the overlay, or use a sharper photo")
     if sum(edge_cut.values()) >= C.EDGE_CUT_WARN_RODS:
         sides = ", ".join(f"{n} at the {side}" for side, n in edge_cut.items() if n)
-        # a rod mostly outside leaves no trace to count: the count is a lower bound
-        warnings.append(f"the photo cuts through the specimen: at least {sum(edge_cut.values())} rods are cut by its "
+        # a rod mostly outside leaves no trace to count, so the count may fall short
+        warnings.append(f"the photo cuts through the specimen: about {sum(edge_cut.values())} rods are cut by its "
                         f"edges ({sides}) and left out, so a model built from it misses them; photograph the whole box")
     warnings = [w for w in warnings if w]
     for w in warnings:

@@ -309,8 +309,8 @@ def test_a_photo_that_cuts_through_the_specimen_is_warned_about(photo30):
     beyond = np.max([x0 + m - (x - r), x + r - (x1 - m), y0 + m - (y - r), y + r - (y1 - m)], axis=0)
     across = beyond > 0.25 * r
     assert len(cut) <= len(x) - 0.8 * across.sum()
-    said = [w for w in cut.summary["warnings"] if w.startswith("the photo cuts through the specimen: at least ")]
+    said = [w for w in cut.summary["warnings"] if w.startswith("the photo cuts through the specimen: about ")]
     assert len(said) == 1, cut.summary["warnings"]
-    # a lower bound (a rod mostly outside leaves nothing to count): measured 29 of the 76 lost
-    n_said = int(said[0].split("at least ")[1].split(" rods")[0])
+    # a rod mostly outside leaves nothing to count: measured 29 of the 76 lost
+    n_said = int(said[0].split("about ")[1].split(" rods")[0])
     assert 10 <= n_said <= len(x) - len(cut), (n_said, len(x) - len(cut))
