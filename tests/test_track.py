@@ -430,6 +430,45 @@ def test_a_camera_moved_between_photos_is_taken_out(moved_camera):
     assert np.allclose(none.d_m[none.linked], raw.d_m[none.linked], equal_nan=True)
 
 
+def test_a_camera_motion_is_removed_through_a_distorting_lens():
+    """A camera's motion is rigid in the undistorted view: with the renderer's barrel lens
+    (k1 = -0.02) the later photo is made by moving the undistorted view by (8, 5) px and
+    0.3 deg; the motion is found in that view and the tracks match the truth."""
+    import math
+
+    import cv2
+
+    from imaging.lens import LensModel
+    from imaging.track import upper_box_mask
+
+    pair = shear_step_pair(2, 30.0, 0.004, options={k: v for k, v in _STILL_VIEW.items() if k != "distortion"})
+    lens = LensModel(*pair.before.lens.k)
+    assert lens.k1 == -0.02
+    h, w = pair.after.image.shape[:2]
+    ys, xs = np.mgrid[0:h, 0:w].astype(float)
+    u = lens.undistort(np.column_stack([xs.ravel(), ys.ravel()]), (h, w))
+    c, phi = np.array([(w - 1) / 2.0, (h - 1) / 2.0]), -math.radians(0.3)  # 0.3 deg counter-clockwise on screen
+    rot = np.array([[math.cos(phi), -math.sin(phi)], [math.sin(phi), math.cos(phi)]])
+    src = lens.distort((u - c - (8.0, 5.0)) @ rot + c, (h, w)).astype(np.float32)
+    moved = cv2.remap(pair.after.image, src[:, 0].reshape(h, w), src[:, 1].reshape(h, w), cv2.INTER_CUBIC,
+                      borderMode=cv2.BORDER_REPLICATE)
+    rods, det = detect_rods(pair.before.image, px_per_cm=30.0, distortion=lens.k)
+    res = track(pair.before.image, moved, rods, fixed_mask=upper_box_mask((h, w), rods, 0.05))
+    cam = res.summary["camera"]
+    # the renderer draws the frame's and the background's texture anew in each photo, which
+    # limits the fit to ~0.1 px and 0.01 deg (measured (7.91, 5.04) px, 0.290 deg; a still camera
+    # measures 0.07-0.09 px)
+    assert cam["dx_px"] == pytest.approx(8.0, abs=0.15) and cam["dy_px"] == pytest.approx(5.0, abs=0.15)
+    assert cam["rot_deg"] == pytest.approx(0.3, abs=0.02)
+    from scipy.spatial import cKDTree
+
+    _dist, j = cKDTree(np.column_stack([pair.before.truth["x_m"], pair.before.truth["y_m"]])).query(det.xy_m)
+    t0, t1 = pair.before.truth, pair.after.truth  # physical: the lens's distortion is not in them
+    d_true = np.column_stack([t1["x_m"] - t0["x_m"], t1["y_m"] - t0["y_m"]])[j]
+    ok = res.linked
+    assert ok.mean() > 0.97 and np.median(np.hypot(*(res.d_m[ok] - d_true[ok]).T)) < 45e-6  # measured 37 um
+
+
 def test_the_command_line_and_the_case_run_remove_a_camera_motion(moved_camera, tmp_path, capsys):
     """``--set imaging.correct_camera_motion=true``: rodshear track says how the camera moved and
     writes corrected tracks; the tracking stage of rodshear run does the same and records it."""
