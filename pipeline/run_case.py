@@ -514,8 +514,8 @@ def shift_note(item: dict) -> str | None:
     if not (x > 0 and np.isfinite(dx)) or abs(dx - x) <= SHIFT_MISMATCH_FRAC * x:
         return None
     return (f"photo {item['file']}: the lower half moved {dx * 1e3:.2f} mm in it, but its x_m is {x * 1e3:.2f} mm: "
-            "check the photos' x_m (swapped photos? the box sheared the other way?) and whether the camera moved "
-            "(imaging.correct_camera_motion)")
+            "check the photos' x_m (swapped photos? a photo upside down? the box sheared the other way?) and whether "
+            "the camera moved (imaging.correct_camera_motion)")
 
 
 def camera_mask(cfg: dict, shape, rods):
