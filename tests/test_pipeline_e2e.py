@@ -228,3 +228,12 @@ def test_photos_whose_lower_half_did_not_move_by_their_x_m_are_warned_about(case
     assert main(["track", str(case / "before.jpg"), str(photos[0]), "-o", str(tmp_path / "t.csv"), "--meta",
                  str(case / "case.toml"), "--shift-cm", "0.4", "--quiet"]) == 0
     assert f"warning: {notes[0]}" in capsys.readouterr().out.splitlines()
+    # both photos upside down: the rods at the photo's bottom are the fixed upper half's
+    turned = []
+    for p in (case / "before.jpg", photos[1]):
+        turned.append(tmp_path / f"turned_{p.stem}.png")
+        cv2.imwrite(str(turned[-1]), cv2.rotate(cv2.imread(str(p)), cv2.ROTATE_180))
+    assert main(["track", *map(str, turned), "-o", str(tmp_path / "t2.csv"), "--meta", str(case / "case.toml"),
+                 "--shift-cm", "0.4", "--quiet"]) == 0
+    said = [ln for ln in capsys.readouterr().out.splitlines() if "the lower half moved" in ln]
+    assert len(said) == 1 and "a photo upside down?" in said[0]
