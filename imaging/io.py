@@ -226,11 +226,19 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
-def semicolon_table_message(path) -> str:
+def semicolon_table(path) -> str | None:
     """The one-line error for a CSV table separated by semicolons (a spreadsheet saving in a
-    locale whose decimal mark is a comma), for every reader of the toolkit's tables."""
-    return (f"{path} is separated by semicolons (a spreadsheet saving with decimal commas): save it as CSV with "
-            "commas between the columns and points as decimal marks")
+    locale whose decimal mark is a comma: its header has semicolons and no comma), for every
+    reader of the toolkit's tables; None for any other file, or one that cannot be read."""
+    try:
+        with open(path, encoding="utf-8-sig", errors="replace") as fh:
+            header = fh.readline()
+    except OSError:
+        return None  # the reader itself says why
+    if ";" in header and "," not in header:
+        return (f"{path} is separated by semicolons (a spreadsheet saving with decimal commas): save it as CSV with "
+                "commas between the columns and points as decimal marks")
+    return None
 
 
 def _exif_orientation(data: bytes) -> int:

@@ -300,16 +300,14 @@ def rods_from_table(particles_csv, lens_k=(0.0, 0.0), px_per_m: float | None = N
     path = Path(particles_csv)
     try:
         with open(path, newline="", encoding="utf-8-sig") as fh:
-            reader = csv.DictReader(fh)
-            rows = list(reader)
-            header = reader.fieldnames or []
+            rows = list(csv.DictReader(fh))
     except OSError as exc:
         raise ImagingError(f"cannot read particles file {path}: {exc.strerror or exc}") from None
     need = ("x_px", "y_px", "r_px")
-    if len(header) == 1 and ";" in header[0]:
-        from imaging.io import semicolon_table_message
+    from imaging.io import semicolon_table
 
-        raise ImagingError(semicolon_table_message(path))
+    if semicolon_table(path):
+        raise ImagingError(semicolon_table(path))
     if not rows or any(k not in rows[0] for k in need):
         raise ImagingError(f"{path} is not a particles CSV (needs columns {', '.join(need)}); write it with rodshear detect")
 

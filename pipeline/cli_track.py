@@ -18,6 +18,7 @@ import logging
 import math
 from pathlib import Path
 
+from dem.errors import DEMError
 from imaging.errors import ImagingError
 from pipeline.cli_common import add_config_arguments, progress_bar
 from pipeline.errors import ConfigError
@@ -68,7 +69,10 @@ def run(args) -> int:
     if args.particles:
         rods = rods_from_table(args.particles, lens_k=img_cfg["distortion"],
                                px_per_m=px_per_cm * 100.0 if px_per_cm is not None else None)
-        table = read_particle_table(args.particles)
+        try:
+            table = read_particle_table(args.particles)
+        except DEMError:  # a table of pixel positions only: tracked all the same, x_m not checked
+            table = None
     else:
         rods, det = detect_rods(before, px_per_cm=px_per_cm, diameters_cm=img_cfg["diameters_cm"],
                                 free_sizes=img_cfg["free_sizes"], distortion=img_cfg["distortion"],
@@ -97,7 +101,7 @@ def run(args) -> int:
         print(text)
         if fixed is not None:
             print(("" if s["camera"]["measured"] else "warning: ") + camera_note(s["camera"]))
-        if x_m is not None and rods.px_per_m is not None:
+        if x_m is not None and rods.px_per_m is not None and table is not None:
             note = shift_note({"file": Path(name).name, "x_m": x_m,
                                "lower_half_dx_m": lower_half_shift(res, table, cfg["apparatus"]["lower_depth_m"])})
             if note:

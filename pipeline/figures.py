@@ -420,11 +420,11 @@ def load_apparatus_record(path) -> dict | None:
         return None
     from pipeline.errors import ConfigError
 
-    t = read_csv_columns(path)
-    if len(t) == 1 and ";" in next(iter(t)):
-        from imaging.io import semicolon_table_message
+    from imaging.io import semicolon_table
 
-        raise ConfigError(semicolon_table_message(path))
+    if semicolon_table(path):
+        raise ConfigError(semicolon_table(path))
+    t = read_csv_columns(path)
     need = ("x_m", "y_m", "shear_force_N_per_m")
     missing = [c for c in need if c not in t]
     if missing:

@@ -39,25 +39,15 @@ MIN_SPAN_OF_WIDTH = 0.8
 UPPER_MARGIN_M = 0.02
 
 
-def _check_separator(path: Path) -> None:
-    """Refuse a table saved with semicolons (a spreadsheet in a locale with decimal commas)."""
-    try:
-        with open(path, encoding="utf-8-sig", errors="replace") as fh:
-            header = fh.readline()
-    except OSError as exc:
-        raise DEMError(f"cannot read the particle table {path}: {exc.strerror or exc}") from None
-    if ";" in header and "," not in header:
-        from imaging.io import semicolon_table_message
-
-        raise DEMError(semicolon_table_message(path))
-
-
 def read_particle_table(path) -> dict[str, np.ndarray]:
     """Read the imaging stage's ``particles.csv`` (columns of :data:`REQUIRED_COLUMNS`)."""
     path = Path(path)
     if not path.is_file():
         raise DEMError(f"particle table not found: {path}; run `rodshear detect` first")
-    _check_separator(path)
+    from imaging.io import semicolon_table
+
+    if semicolon_table(path):
+        raise DEMError(semicolon_table(path))
     try:
         data = np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding="utf-8-sig", missing_values="",
                              filling_values=np.nan)
