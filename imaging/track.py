@@ -306,8 +306,9 @@ def rods_from_table(particles_csv, lens_k=(0.0, 0.0), px_per_m: float | None = N
     need = ("x_px", "y_px", "r_px")
     from imaging.io import semicolon_table
 
-    if semicolon_table(path):
-        raise ImagingError(semicolon_table(path))
+    separator = semicolon_table(path)
+    if separator:
+        raise ImagingError(separator)
     if not rows or any(k not in rows[0] for k in need):
         raise ImagingError(f"{path} is not a particles CSV (needs columns {', '.join(need)}); write it with rodshear detect")
 

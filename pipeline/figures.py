@@ -422,8 +422,9 @@ def load_apparatus_record(path) -> dict | None:
 
     from imaging.io import semicolon_table
 
-    if semicolon_table(path):
-        raise ConfigError(semicolon_table(path))
+    separator = semicolon_table(path)
+    if separator:
+        raise ConfigError(separator)
     t = read_csv_columns(path)
     need = ("x_m", "y_m", "shear_force_N_per_m")
     missing = [c for c in need if c not in t]

@@ -46,8 +46,9 @@ def read_particle_table(path) -> dict[str, np.ndarray]:
         raise DEMError(f"particle table not found: {path}; run `rodshear detect` first")
     from imaging.io import semicolon_table
 
-    if semicolon_table(path):
-        raise DEMError(semicolon_table(path))
+    separator = semicolon_table(path)
+    if separator:
+        raise DEMError(separator)
     try:
         data = np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding="utf-8-sig", missing_values="",
                              filling_values=np.nan)
