@@ -282,7 +282,7 @@ def settle(xy_m, r_m, app: Apparatus, law: ContactLaw, *, surcharge_Pa: float = 
     threads : int
         Numba threads.
     progress : callable, optional
-        ``progress(fraction_of_max_time)``.
+        ``progress(fraction_of_max_time)`` where the run starts, then after every check.
     checkpoint : str or Path, optional
         Checkpoint file (``.npz``). Every ``checkpoint_particle_steps`` of work the state is
         saved there (the one before kept as ``*.prev.npz``) and the run continues from the
@@ -347,6 +347,8 @@ def settle(xy_m, r_m, app: Apparatus, law: ContactLaw, *, surcharge_Pa: float = 
             history = [tuple(h) for h in meta["history"]]
             sim = Simulation(loaded.state, law, gravity=g, dt=dt, threads=threads)
             log.info("settling resumes from %s at t = %.4g s", checkpoint, sim.time)
+    if progress is not None:  # where this run starts: 0, or a resumed settling's checkpoint
+        progress(min(1.0, sim.time / max_time_s))
     while sim.time < max_time_s:
         if ramp_start is None:
             f = 0.0

@@ -431,7 +431,8 @@ class ShearTest:
             Continue from ``out_dir/checkpoint.npz`` when it exists; a damaged one is
             refused (logged) and the previous checkpoint, or else the start, is used.
         progress : callable, optional
-            ``progress(x_m, x_max)`` after every record.
+            ``progress(x_m, x_max)`` where the run starts (0, or the resumed record), then after
+            every record.
 
         Raises
         ------
@@ -444,6 +445,8 @@ class ShearTest:
     def _run(self, resume: bool, progress) -> ShearResult:
         t0 = time.perf_counter()
         self._prepare(resume)
+        if progress is not None:  # where this run starts: 0, or a resumed test's checkpoint
+            progress(self.rows[-1][1] if self.rows else 0.0, self.x_max)
         dt = self.sim.dt
         try:
             while self.k < self.n_records:

@@ -27,19 +27,28 @@ def add_cluster_arguments(parser, per: str = "run"):
 
 
 class _Bar:
+    """A tqdm bar moved to absolute values. The first value is where the work starts (a
+    resumed test reports its checkpoint first): the rate counts from there, or a resumed
+    test would seem to have done its first part in no time."""
+
     def __init__(self, bar):
         self.bar = bar
+        self.started = False
 
     def to(self, value):
         if self.bar is not None:
             self.bar.n = min(float(value), self.bar.total)
+            if not self.started:
+                self.bar.initial = self.bar.n
+                self.started = True
             self.bar.refresh()
 
 
 class _LineBar:
     """Progress as plain lines, for a log file: one at each tenth of ``total`` reached, and
     one every ``every_s`` seconds while it moves, each with the time spent and an estimate
-    of the time left."""
+    of the time left. As in :class:`_Bar`, the first value is where the work starts and the
+    estimate counts from there."""
 
     def __init__(self, desc, total, unit, stream, every_s=60.0, clock=time.monotonic):
         self.desc, self.total, self.unit, self.stream = desc, float(total), unit, stream
@@ -47,9 +56,12 @@ class _LineBar:
         self.t0 = self.last_t = clock()
         self.value = self.last_value = 0.0
         self.tenths = 0
+        self.start = None  # (time, value) of the first report
 
     def to(self, value):
         value = min(float(value), self.total)
+        if self.start is None:
+            self.start = (self.clock(), value)
         if value <= self.value:
             return
         self.value = value
@@ -63,7 +75,10 @@ class _LineBar:
     def _line(self, t):
         spent = t - self.t0
         frac = self.value / self.total if self.total > 0 else 1.0
-        left = f", ~{spent * (1 - frac) / frac:.0f} s left" if 0 < frac < 1 else ""
+        t_start, v_start = self.start
+        done = self.value - v_start
+        left = (f", ~{(t - t_start) * (self.total - self.value) / done:.0f} s left"
+                if 0 < frac < 1 and done > 0 and t > t_start else "")
         print(f"{self.desc}: {100 * frac:.0f}% ({self.value:.3g}/{self.total:.3g} {self.unit}) in {spent:.0f} s{left}",
               file=self.stream, flush=True)
 

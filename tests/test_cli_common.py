@@ -8,7 +8,7 @@ import io
 import pytest
 
 from pipeline.cli import _build_parser, _join_negative_lists
-from pipeline.cli_common import _LineBar, progress_bar
+from pipeline.cli_common import _Bar, _LineBar, progress_bar
 
 
 class _Clock:
@@ -22,7 +22,7 @@ class _Clock:
 def test_progress_in_a_log_file_is_a_line_per_tenth_and_per_minute():
     out, clock = io.StringIO(), _Clock()
     bar = _LineBar("shear phi16", 1.0, "cm", out, every_s=60.0, clock=clock)
-    for t, x in [(1, 0.05), (2, 0.08), (4, 0.2), (5, 0.21), (70, 0.22), (71, 0.23), (90, 0.23), (200, 0.23),
+    for t, x in [(0, 0.0), (1, 0.05), (2, 0.08), (4, 0.2), (5, 0.21), (70, 0.22), (71, 0.23), (90, 0.23), (200, 0.23),
                  (300, 1.0), (301, 1.0)]:
         clock.t = t
         bar.to(x)
@@ -34,8 +34,34 @@ def test_progress_in_a_log_file_is_a_line_per_tenth_and_per_minute():
     ]
 
 
+def test_a_resumed_run_estimates_the_time_left_from_where_it_started():
+    """A resumed shear test reports its checkpoint first (here 0.6 of 1 cm): the first 0.6
+    was not done in no time, so the estimate counts from there."""
+    out, clock = io.StringIO(), _Clock()
+    bar = _LineBar("shear phi16", 1.0, "cm", out, every_s=60.0, clock=clock)
+    for t, x in [(0, 0.6), (10, 0.7), (20, 0.8)]:
+        clock.t = t
+        bar.to(x)
+    assert out.getvalue().splitlines() == [
+        "shear phi16: 60% (0.6/1 cm) in 0 s",
+        "shear phi16: 70% (0.7/1 cm) in 10 s, ~30 s left",
+        "shear phi16: 80% (0.8/1 cm) in 20 s, ~20 s left",
+    ]
+
+
+def test_a_terminal_bar_counts_its_rate_from_the_first_value():
+    from tqdm import tqdm
+
+    with tqdm(total=1.0, file=io.StringIO()) as t:
+        bar = _Bar(t)
+        bar.to(0.6)
+        bar.to(0.7)
+        assert t.format_dict["initial"] == 0.6 and t.n == 0.7
+
+
 def test_progress_bar_writes_lines_where_stderr_is_not_a_terminal(capsys):
     with progress_bar("settle phi16", 1.0, "of max time") as bar:
+        bar.to(0.0)
         bar.to(0.5)
     assert capsys.readouterr().err == "settle phi16: 50% (0.5/1 of max time) in 0 s, ~0 s left\n"
     with progress_bar("settle phi16", 1.0, "of max time", enabled=False) as bar:  # --quiet

@@ -210,7 +210,10 @@ def test_interrupted_run_resumes_bit_for_bit(app, truth, tmp_path):
     kw = dict(rate=0.02, x_max=0.001, record_every=5e-5, snapshots_at=[], checkpoint_every=4)
     ShearTest(state, app, law, tmp_path / "a", **kw).run()
 
+    seen = []
+
     def interrupt(x, x_max):
+        seen.append(x)
         if x > 0.0005:
             raise KeyboardInterrupt
 
@@ -218,7 +221,11 @@ def test_interrupted_run_resumes_bit_for_bit(app, truth, tmp_path):
         ShearTest(state, app, law, tmp_path / "b", **kw).run(progress=interrupt)
     assert (tmp_path / "b" / "checkpoint.npz").exists()
     assert not (tmp_path / "b" / "timeseries.csv").exists()
-    ShearTest(state, app, law, tmp_path / "b", **kw).run(resume=True)
+    resumed = []
+    ShearTest(state, app, law, tmp_path / "b", **kw).run(resume=True, progress=lambda x, xm: resumed.append(x))
+    # progress starts where each run starts (the bars' rates count from there): at 0, and at
+    # the last checkpoint (record 8 of every 4; the interruption came at record 11)
+    assert seen[0] == 0.0 and resumed[0] == pytest.approx(8 * 5e-5, rel=0.02) and resumed[0] == seen[8]
     a = (tmp_path / "a" / "timeseries.csv").read_bytes()
     b = (tmp_path / "b" / "timeseries.csv").read_bytes()
     assert a == b
@@ -252,10 +259,14 @@ def test_interrupted_settling_resumes_bit_for_bit(app, truth, tmp_path, caplog):
         settle(photo, r, app, law, max_time_s=0.5, checkpoint=ck_b, checkpoint_particle_steps=every,
                progress=interrupt)
     assert ck_b.exists()
+    resumed = []
     with caplog.at_level("INFO", logger="dem.settle"):
         res = settle(photo, r, app, law, max_time_s=0.5, checkpoint=ck_b, checkpoint_particle_steps=every,
-                     resume=True)
+                     resume=True, progress=resumed.append)
     assert any("settling resumes" in m for m in caplog.messages)  # it did not start afresh
+    # progress starts where each run starts: 0, then the checkpoint's time, which the first
+    # run had passed (one of its reports)
+    assert calls[0] == 0.0 and 0.0 < resumed[0] < calls[-1] and resumed[0] in calls
     assert res.report["steps"] == ref.report["steps"] and ref.report["converged"]
     for name in ("xy", "v", "omega", "theta"):
         np.testing.assert_array_equal(getattr(res.state.discs, name), getattr(ref.state.discs, name))
