@@ -12,6 +12,7 @@ import argparse
 import importlib
 import logging
 import re
+import signal
 import sys
 
 from dem.errors import DEMError
@@ -69,6 +70,30 @@ def _join_negative_lists(argv: list[str]) -> list[str]:
     return out
 
 
+#: what to do after an interruption, per subcommand (the default: run it again)
+RESUME_HINTS: dict[str, str] = {
+    "run": "run the same command again to go on: finished stages are kept and the shear tests "
+           "resume from their last checkpoint",
+    "settle": "run the same command again to go on from the last checkpoint",
+    "shear": "add --resume to go on from the last checkpoint",
+    "sweep": "run the same command again: finished runs are kept and a stopped one resumes",
+    "calibrate": "run the same command again: finished evaluations are kept",
+}
+
+
+class Stopped(KeyboardInterrupt):
+    """A termination signal (a batch system's time limit, ``kill``), handled as Ctrl-C is:
+    the stages stop, their workers with them, and what is finished stays."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _stop(signum, frame):
+    raise Stopped(signum)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = _build_parser()
     args = parser.parse_args(_join_negative_lists(sys.argv[1:] if argv is None else list(argv)))
@@ -79,6 +104,18 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "_run", None):
         parser.print_help()
         return EXIT_USER_ERROR
+    try:
+        previous = signal.signal(signal.SIGTERM, _stop)
+    except ValueError:  # not the main thread: leave signals alone
+        previous = None
+    try:
+        return _dispatch(args)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _dispatch(args) -> int:
     try:
         return int(args._run(args) or 0)
     except (ImagingError, DEMError, ConfigError) as exc:
@@ -92,9 +129,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rodshear {args.command}: error: cannot use {exc.filename}: {exc.strerror or exc}; "
               "check the path and its permissions", file=sys.stderr)
         return EXIT_USER_ERROR
-    except KeyboardInterrupt:
-        print(f"rodshear {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        signum = getattr(exc, "signum", signal.SIGINT)
+        what = "stopped by " + signal.Signals(signum).name if signum != signal.SIGINT else "interrupted"
+        hint = RESUME_HINTS.get(args.command, "nothing half-written is kept: run it again")
+        print(f"rodshear {args.command}: {what}; {hint}", file=sys.stderr)
+        return 128 + int(signum)
     except Exception as exc:  # a bug, not bad input: say so in one line unless --debug
         return _internal_error(args, exc)
 

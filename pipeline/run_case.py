@@ -272,18 +272,26 @@ def _model_chains_parallel(jobs: list, workers: int, bars) -> list[StageResult]:
                                  initargs=(q, os.getpid(), _log_level())) as pool:
             futures = [pool.submit(_model_chain_in_worker, job) for job in jobs]
             pending = set(futures)
-            while True:
+            try:
                 while True:
-                    try:
-                        name, total, unit, value = q.get_nowait()
-                    except queue.Empty:
+                    while True:
+                        try:
+                            name, total, unit, value = q.get_nowait()
+                        except queue.Empty:
+                            break
+                        if name not in shown:
+                            shown[name] = open_bars.enter_context(bars(name, total, unit))
+                        shown[name].to(value)
+                    if not pending:
                         break
-                    if name not in shown:
-                        shown[name] = open_bars.enter_context(bars(name, total, unit))
-                    shown[name].to(value)
-                if not pending:
-                    break
-                _, pending = wait(pending, timeout=0.5)
+                    _, pending = wait(pending, timeout=0.5)
+            except BaseException:
+                # Ctrl-C or SIGTERM here: stop the workers now rather than wait for their
+                # tests to end (each has its last checkpoint; writes are atomic)
+                for proc in list(pool._processes.values()):
+                    proc.terminate()
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
             return [st for f in futures for st in f.result()]
 
 
@@ -302,8 +310,12 @@ def _log_level() -> int | None:
 def _worker_init(progress_queue, parent_pid: int, log_level: int | None = None) -> None:
     """Initialise a model worker: keep its progress queue, log like the parent (to the same
     stderr), and tie its life to the parent's."""
+    import signal
+
     global _WORKER_QUEUE
     _WORKER_QUEUE = progress_queue
+    # Ctrl-C reaches the whole process group: the parent alone handles it and ends the workers
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     if log_level is not None:
         logging.basicConfig(level=log_level, format="%(levelname)s: %(message)s")
     _die_with_parent(parent_pid)

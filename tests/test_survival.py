@@ -90,8 +90,10 @@ def _alive(pid: int) -> bool:
     return text[text.rindex(")") + 2] != "Z"  # a zombie has stopped for good
 
 
-def _kill_when(proc: subprocess.Popen, ready, timeout: float = 240.0, delay: float = 0.0) -> list[int]:
-    """SIGKILL ``proc`` once ``ready()`` holds (plus ``delay`` s); returns its descendants."""
+def _kill_when(proc: subprocess.Popen, ready, timeout: float = 240.0, delay: float = 0.0,
+               sig: int = signal.SIGKILL) -> list[int]:
+    """Send ``sig`` to ``proc`` (not to its workers) once ``ready()`` holds (plus ``delay``
+    s) and wait for it to end; returns its descendants."""
     t_end = time.monotonic() + timeout
     while not ready():
         assert proc.poll() is None, f"the run ended (code {proc.returncode}) before the kill point"
@@ -100,9 +102,10 @@ def _kill_when(proc: subprocess.Popen, ready, timeout: float = 240.0, delay: flo
     if delay:
         time.sleep(delay)
     kids = _descendants(proc.pid)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait(timeout=30)
-    assert proc.returncode == -signal.SIGKILL
+    os.kill(proc.pid, sig)
+    proc.wait(timeout=60)
+    if sig == signal.SIGKILL:
+        assert proc.returncode == -signal.SIGKILL
     return kids
 
 
@@ -216,6 +219,34 @@ def test_kill_9_then_the_same_command_gives_the_uninterrupted_outputs(case, refe
     assert compared >= 30
     leftovers = [p for p in out.rglob("*") if ".tmp" in p.name or p.name.startswith("checkpoint") or p.name == "frames"]
     assert not leftovers
+
+
+@pytest.mark.skipif(not HAVE_PROC, reason="needs /proc to find the worker processes")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_sigterm_or_ctrl_c_stops_the_workers_at_once_and_says_how_to_go_on(case, reference, tmp_path, sig):
+    """``kill PID`` (or a batch system's time limit) and Ctrl-C mid-shear, sent to the main
+    process only: the workers stop with it, before their tests end, and one line says how
+    to go on. Until Dec 2026 SIGTERM ended the run with a multiprocessing warning and no
+    word, and SIGINT waited for both shear tests to finish."""
+    out = tmp_path / "out"
+    frame = out / "shear_phi16" / "frames" / "frame00025.npz"
+    with open(tmp_path / "err.txt", "w") as err:
+        # SIGINT as a terminal delivers it (a background job may have it ignored)
+        proc = subprocess.Popen(_command(case, out), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        kids = _kill_when(proc, frame.is_file, sig=sig)
+    assert kids, "the model stages should run in worker processes"
+    _assert_no_orphan(kids)
+    assert proc.returncode == 128 + sig
+    assert _stage(out, "shear_phi16").get("completed") is False  # stopped, not waited for
+    lines = (tmp_path / "err.txt").read_text().strip().splitlines()
+    what = "interrupted" if sig == signal.SIGINT else "stopped by SIGTERM"
+    assert lines == [f"rodshear run: {what}; run the same command again to go on: finished stages are kept "
+                     "and the shear tests resume from their last checkpoint"]
+    if sig == signal.SIGTERM:  # ... and it does go on, to the uninterrupted outputs
+        proc = subprocess.run(_command(case, out), cwd=ROOT, capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stderr
+        assert _assert_same_outputs(reference, out) >= 30
 
 
 # ---------------------------------------------------------------------------- checkpoints
