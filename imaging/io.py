@@ -162,6 +162,24 @@ def _check_pixels(p: Path, width: int, height: int) -> None:
             f"{MAX_PHOTO_PIXELS / 1e6:.0f} megapixels; downscale or crop it (a rod needs only ~20 px across)")
 
 
+def near_names(path) -> str:
+    """A hint for a file that is not there, to add to the message: the same name in other
+    letter case (file names are case-sensitive here, not on Windows or macOS), or the
+    closest names beside it; "" when there is none."""
+    import difflib
+
+    path = Path(path)
+    try:
+        names = sorted(p.name for p in path.parent.iterdir() if p.is_file())
+    except OSError:
+        return ""
+    same = [n for n in names if n.lower() == path.name.lower()]
+    if same:
+        return f" (there is {same[0]}: file names are case-sensitive; write it as it is spelt)"
+    close = difflib.get_close_matches(path.name, names, n=3, cutoff=0.6)
+    return f" (did you mean {' or '.join(close)}?)" if close else ""
+
+
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """Read a photo from disk, recognising the format by content.
 
@@ -183,7 +201,7 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     """
     p = Path(path)
     if not p.exists():
-        raise ImagingError(f"photo not found: {p} (check the path)")
+        raise ImagingError(f"photo not found: {p}{near_names(p) or ' (check the path)'}")
     if p.is_dir():
         raise ImagingError(f"photo path is a folder, not a file: {p}")
     try:

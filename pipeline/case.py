@@ -291,7 +291,9 @@ def load_config(path: str | Path | None = None, overrides: Iterable[str] | Mappi
             # "-sig": a byte-order mark (Windows editors write one) is not TOML, but no error either
             text = path.read_text(encoding="utf-8-sig")
         except FileNotFoundError:
-            raise ConfigError(f"case file not found: {path}") from None
+            from imaging.io import near_names
+
+            raise ConfigError(f"case file not found: {path}{near_names(path)}") from None
         except UnicodeDecodeError as exc:
             line = path.read_bytes()[:exc.start].count(b"\n") + 1
             raise ConfigError(f"{path} is not UTF-8 text (line {line} holds byte 0x{exc.object[exc.start]:02x}, "

@@ -42,9 +42,10 @@ UPPER_MARGIN_M = 0.02
 def read_particle_table(path) -> dict[str, np.ndarray]:
     """Read the imaging stage's ``particles.csv`` (columns of :data:`REQUIRED_COLUMNS`)."""
     path = Path(path)
+    from imaging.io import near_names, semicolon_table
+
     if not path.is_file():
-        raise DEMError(f"particle table not found: {path}; run `rodshear detect` first")
-    from imaging.io import semicolon_table
+        raise DEMError(f"particle table not found: {path}{near_names(path)}; run `rodshear detect` first")
 
     separator = semicolon_table(path)
     if separator:

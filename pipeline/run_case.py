@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from imaging.errors import ImagingError
+from imaging.io import near_names
 from pipeline import compare as cmp
 from pipeline.case import case_path, friction_angles, load_config, resolve_threads, usable_cores
 from pipeline.errors import ConfigError
@@ -81,7 +82,7 @@ def load_case(case_dir, overrides=None) -> tuple[dict, Path]:
     for name in [before] + [p["file"] for p in cfg["photos"]["during"]]:
         path = case_path(case, name, "photo")
         if not path.is_file():
-            raise ConfigError(f"photo listed in case.toml not found: {case / name}")
+            raise ConfigError(f"photo listed in case.toml not found: {case / name}{near_names(path)}")
     xs = [p["x_m"] for p in cfg["photos"]["during"]]
     if len(set(photo_tag(x) for x in xs)) != len(xs):
         raise ConfigError("two [[photos.during]] entries have the same x_m; give each photo its own displacement")

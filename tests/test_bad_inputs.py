@@ -212,6 +212,14 @@ def _detect_option(option, value):
     return build
 
 
+def _detect_misspelt(given):
+    def build(tmp):
+        _photo(tmp / "IMG_0001.JPG")
+        out = tmp / "p.csv"
+        return ["detect", str(tmp / given), "-o", str(out)], [out]
+    return build
+
+
 def _track_input(kind):
     def build(tmp):
         before = _photo(tmp / "before.png")
@@ -312,6 +320,12 @@ CASES = {
     "toml_x_in_cm": (_run_case('[photos]\nbefore = "before.png"\n[[photos.during]]\nfile = "a.png"\nx_m = 0.4\n',
                                ("before.png", "a.png")),
                      "photos.during[0].x_m = 0.4 m is half the box's width (20 cm) or more"),
+    "photo_name_case": (_run_case('[photos]\nbefore = "img_0001.jpg"\n', ("IMG_0001.JPG",)),
+                        "case/img_0001.jpg (there is IMG_0001.JPG: file names are case-sensitive"),
+    "photo_name_typo": (_run_case('[photos]\nbefore = "IMG_001.JPG"\n', ("IMG_0001.JPG",)),
+                        "(did you mean IMG_0001.JPG?)"),
+    "detect_name_case": (_detect_misspelt("img_0001.jpg"), "(there is IMG_0001.JPG: file names are case-sensitive"),
+    "detect_name_missing": (_detect_misspelt("photo.png"), "photo.png (check the path)"),
     # the apparatus record, refused before the model runs (it was read only for the figures)
     "record_semicolons": (_run_case_record(b"x_m;y_m;shear_force_N_per_m\n0,001;0;12,5\n"),
                           "apparatus.csv is separated by semicolons"),
