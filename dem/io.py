@@ -130,8 +130,11 @@ def atomic_write(path: Path, write, suffix: str = "") -> None:
         os.umask(umask)
         os.chmod(tmp_path, 0o666 & ~umask)  # mkstemp creates 0600; give a normal file's mode
         os.replace(tmp_path, path)
-    except BaseException:
+    except BaseException as exc:
         tmp_path.unlink(missing_ok=True)
+        if isinstance(exc, OSError) and exc.filename is None and exc.errno is not None:
+            # a failed write into an open file (a full disk) names no file: name it
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
         raise
 
 

@@ -9,6 +9,7 @@ Everything a subcommand does is a call of the public Python API.
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import logging
 import re
@@ -70,6 +71,15 @@ def _join_negative_lists(argv: list[str]) -> list[str]:
     return out
 
 
+#: what to do about an operating-system error, by errno (the default: check the path)
+OS_ERROR_FIXES: dict[int, str] = {
+    errno.ENOSPC: "the disk is full: free some space, or write elsewhere (-o); run the same command "
+                  "again to go on",
+    errno.EDQUOT: "your disk quota is used up: free some space, or write elsewhere (-o); run the same "
+                  "command again to go on",
+    errno.EROFS: "that file system is read-only: write elsewhere (-o)",
+}
+
 #: what to do after an interruption, per subcommand (the default: run it again)
 RESUME_HINTS: dict[str, str] = {
     "run": "run the same command again to go on: finished stages are kept and the shear tests "
@@ -126,8 +136,9 @@ def _dispatch(args) -> int:
             return _internal_error(args, exc)
         # a path that cannot be read or written (permissions, a file where a folder is
         # needed, a full disk): the user's environment, not a bug
-        print(f"rodshear {args.command}: error: cannot use {exc.filename}: {exc.strerror or exc}; "
-              "check the path and its permissions", file=sys.stderr)
+        fix = OS_ERROR_FIXES.get(exc.errno, "check the path and its permissions")
+        print(f"rodshear {args.command}: error: cannot use {exc.filename}: {exc.strerror or exc}; {fix}",
+              file=sys.stderr)
         return EXIT_USER_ERROR
     except KeyboardInterrupt as exc:
         signum = getattr(exc, "signum", signal.SIGINT)

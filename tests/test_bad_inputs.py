@@ -9,6 +9,7 @@ test_settle_shear.py, test_pipeline_e2e.py, test_case.py and test_dem_io.py.
 
 from __future__ import annotations
 
+import errno
 import os
 import struct
 import zlib
@@ -405,3 +406,35 @@ def test_no_pickle_eval_or_exec_on_user_input():
                 if "np.load(" in code and "allow_pickle=False" not in code:
                     hits.append(f"{path.name}:{k}: np.load without allow_pickle=False")
     assert not hits, hits
+
+
+def _full_disk(*args, **kwargs):
+    raise OSError(errno.ENOSPC, "No space left on device")
+
+
+@pytest.mark.parametrize("writer", ["imaging", "dem"])
+def test_a_full_disk_names_the_file_it_was_writing(tmp_path, monkeypatch, writer):
+    """A write into an open file that fails names no file: both atomic writers name it, and
+    leave neither the file nor a temporary."""
+    from imaging.io import write_bytes_atomic
+
+    path = tmp_path / "x.bin"
+    monkeypatch.setattr(os, "fsync", _full_disk)
+    with pytest.raises(OSError) as info:
+        if writer == "imaging":
+            write_bytes_atomic(path, b"data")
+        else:
+            dem_io.atomic_write(path, lambda tmp: tmp.write_bytes(b"data"))
+    assert info.value.errno == errno.ENOSPC and info.value.filename == str(path)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_full_disk_at_the_command_line_says_so_with_the_fix(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(os, "fsync", _full_disk)
+    photo = Path(__file__).resolve().parents[1] / "sample_images" / "case1" / "before.jpg"
+    code = main(["detect", str(photo), "-o", str(tmp_path / "p.csv"), "--px-per-cm", "40"])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(lines) == 1, lines
+    assert lines[0].startswith(f"rodshear detect: error: cannot use {tmp_path}")
+    assert lines[0].endswith("No space left on device; the disk is full: free some space, or write elsewhere "
+                             "(-o); run the same command again to go on")
