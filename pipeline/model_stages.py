@@ -134,17 +134,19 @@ def _provenance(stage: str, cfg: dict, completed: bool, **extra) -> dict:
             "versions": versions(), "git_revision": git_revision(), **extra}
 
 
-def run_settle(particles_csv, out_dir, cfg: dict, progress=None) -> dict:
+def run_settle(particles_csv, out_dir, cfg: dict, progress=None, check_span: bool = True) -> dict:
     """Settle the rods of a particle table; write ``state.npz``, ``settle_report.json``, ``run.json``.
 
     Returns the settling report. On failure to reach equilibrium the last state is saved
-    as ``unsettled_state.npz`` and the error is re-raised.
+    as ``unsettled_state.npz`` and the error is re-raised. ``check_span``: warn when the
+    rods span too little of the box (:func:`span_warning`); a caller that settles one table
+    several times checks it once itself.
     """
     out = output_folder(out_dir)
     t0 = time.perf_counter()
     cfg = resolve_threads(cfg)
     table = read_particle_table(particles_csv)
-    narrow = span_warning(table, cfg["apparatus"]["width_m"])
+    narrow = span_warning(table, cfg["apparatus"]["width_m"]) if check_span else None
     if narrow:
         log.warning("%s", narrow)
     r = model_radii(table, cfg)

@@ -175,7 +175,8 @@ def _run_chain(case: Path, cfg: dict, out: Path, photo_before: Path, during: lis
     particles = out / "detect" / "particles.csv"
     warnings += [f"photo {photo_before.name}: {w}" for w in (stages[-1].value or {}).get("warnings", [])]
     narrow = span_warning(read_particle_table(particles), cfg["apparatus"]["width_m"])
-    if narrow:
+    if narrow:  # said here once, not by each friction angle's settling
+        log.warning("%s", narrow)
         warnings.append(f"photo {photo_before.name}: {narrow}")
 
     # ---- model stages, per friction angle (in parallel processes, one per angle and core)
@@ -382,7 +383,7 @@ def _model_chain(job, bars=None, progress_queue=None) -> list[StageResult]:
 
     def do_settle(folder: Path):
         with bars(f"settle {tag}", 1.0, "of max time") as bar:
-            return _small(run_settle(particles, folder, cfg_phi, progress=bar.to))
+            return _small(run_settle(particles, folder, cfg_phi, progress=bar.to, check_span=False))
 
     chain = [run_stage(f"settle_{tag}", out / f"settle_{tag}", [particles], settle_settings, do_settle, force,
                        outputs=["state.npz"])]

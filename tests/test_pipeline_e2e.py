@@ -237,3 +237,20 @@ def test_photos_whose_lower_half_did_not_move_by_their_x_m_are_warned_about(case
                  "--shift-cm", "0.4", "--quiet"]) == 0
     said = [ln for ln in capsys.readouterr().out.splitlines() if "the lower half moved" in ln]
     assert len(said) == 1 and "a photo upside down?" in said[0]
+
+
+def test_a_specimen_narrower_than_the_box_is_warned_about_once(case, tmp_path):
+    """The span warning comes from the run, not once more from each friction angle's
+    settling in its worker process (with two angles it came twice until Dec 2026).
+    A subprocess: the command's own logging, as a user sees it."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "run", str(case), "-o", str(tmp_path / "out"),
+                           "--quiet", "--set", "apparatus.width_m=0.2", "--set", "material.phi_mu_deg=[16, 8]",
+                           "--set", "run.processes=2", "--set", "settle.max_time_s=0.002"],
+                          capture_output=True, text=True, timeout=600)
+    err = proc.stderr
+    assert proc.returncode == 2, err  # settling cannot end in 2 ms
+    assert err.count("the rods span only") == 1, err
+    assert "the rods span only 10 cm of the box's 20 cm width (50%)" in err
