@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import logging
 import math
 import re
 import os
@@ -28,6 +29,8 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 from pipeline.errors import ConfigError
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -393,13 +396,25 @@ def resolve_threads(cfg: Mapping, parallel_runs: int = 1) -> dict:
     """A copy of ``cfg`` with ``run.threads`` = 0 ("auto") replaced by a thread count.
 
     Auto gives each of ``parallel_runs`` simultaneous model runs an equal share of the
-    cores (at least one). The engine may still use fewer (about 200 discs per thread
+    cores (at least one). A count that gives the simultaneous runs more threads than cores
+    is kept (the user asked for it, and results depend on it) with a warning: such runs go
+    several times slower. The engine may still use fewer (about 200 discs per thread
     at least). The resolved count is what run records and stage keys carry: the same
     input and thread count give the same numbers.
     """
     out = copy.deepcopy(dict(cfg))
+    runs = max(1, int(parallel_runs))
     if int(out["run"]["threads"]) == 0:
-        out["run"] = dict(out["run"], threads=max(1, usable_cores() // max(1, int(parallel_runs))))
+        out["run"] = dict(out["run"], threads=max(1, usable_cores() // runs))
+    threads, cores = int(out["run"]["threads"]), usable_cores()
+    if runs > 1 and threads > 1 and threads * runs > cores:
+        # the threads of a run meet at a spinning barrier twice per step: without a core of
+        # its own each, a thread waits for one that is not running (README, Status). One run
+        # alone cannot ask for too many: the engine uses at most one thread per core.
+        log.warning("run.threads = %d in each of %d model runs at once asks for %d threads on %d cores: a run's "
+                    "threads wait for each other at every step, so the runs go several times slower (6x on the "
+                    "sample case); set run.threads = 0 to share the cores, or run.processes = 1",
+                    threads, runs, threads * runs, cores)
     return out
 
 

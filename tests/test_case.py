@@ -99,6 +99,26 @@ def test_threads_zero_shares_the_cores_among_parallel_runs(monkeypatch):
     assert case.resolve_threads(fixed, parallel_runs=2)["run"]["threads"] == 3
 
 
+def test_more_threads_than_cores_in_parallel_runs_are_warned_about(monkeypatch, caplog):
+    """run.threads = 2 in two runs at once on 2 cores made the sample case's shear tests 6x
+    slower (0.09 cm in 60 s against 0.1 cm in 10 s), without a word."""
+    import pipeline.case as case
+
+    monkeypatch.setattr(case, "usable_cores", lambda: 2)
+    with caplog.at_level("WARNING", logger="pipeline.case"):
+        assert case.resolve_threads(load_config(None, ["run.threads=2"]), parallel_runs=2)["run"]["threads"] == 2
+    assert [r.getMessage() for r in caplog.records] == [
+        "run.threads = 2 in each of 2 model runs at once asks for 4 threads on 2 cores: a run's threads wait for each "
+        "other at every step, so the runs go several times slower (6x on the sample case); set run.threads = 0 to "
+        "share the cores, or run.processes = 1"]
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="pipeline.case"):
+        case.resolve_threads(load_config(None, []), parallel_runs=2)            # auto: one thread each
+        case.resolve_threads(load_config(None, ["run.threads=2"]))              # one run: the engine caps it
+        case.resolve_threads(load_config(None, ["run.threads=1"]), parallel_runs=3)  # no barriers to wait at
+    assert caplog.records == []
+
+
 def test_a_shear_displacement_in_centimetres_is_refused(tmp_path):
     """x_m = 0.4 meant 0.4 cm: in metres it is twice the 20 cm box's width. Before, the run
     went ahead and tracked the photo with a prior shift of 40 cm."""
