@@ -180,13 +180,17 @@ def near_names(path) -> str:
     return f" (did you mean {' or '.join(close)}?)" if close else ""
 
 
-def read_image(path: str | os.PathLike) -> np.ndarray:
+def read_image(path: str | os.PathLike, mirror: bool = False) -> np.ndarray:
     """Read a photo from disk, recognising the format by content.
 
     Parameters
     ----------
     path : str or path-like
         PNG, JPEG, TIFF (8 or 16 bit, any suffix), BMP, PNM or WebP file.
+    mirror : bool
+        Mirror it left-right (after its EXIF orientation): for photos in which the lower
+        half of the box moves to the left (:func:`mirror_roi` maps a region given on the
+        photo as stored).
 
     Returns
     -------
@@ -228,6 +232,8 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
         raise ImagingError(f"cannot decode photo {p}: the file is damaged or truncated")
     _check_pixels(p, img.shape[1], img.shape[0])
     img = _orient(img, _exif_orientation(data))
+    if mirror:
+        img = np.ascontiguousarray(img[:, ::-1])
     if img.ndim == 3:
         if img.shape[2] == 1:
             img = img[:, :, 0]
@@ -275,6 +281,15 @@ def _exif_orientation(data: bytes) -> int:
     except Exception:  # noqa: BLE001 - an unreadable tag is no tag
         return 1
     return int(value) if value in range(1, 9) else 1
+
+
+def mirror_roi(roi_px, width_px: int):
+    """A region ``x0, y0, x1, y1`` [px] of a photo as stored, in the photo mirrored left-right
+    (``read_image(mirror=True)``, ``width_px`` columns wide); None stays None."""
+    if roi_px is None:
+        return None
+    x0, y0, x1, y1 = (float(v) for v in roi_px)
+    return [width_px - 1 - x1, y0, width_px - 1 - x0, y1]
 
 
 def _orient(img: np.ndarray, orientation: int) -> np.ndarray:

@@ -65,6 +65,9 @@ SCHEMA: dict[str, dict[str, Field]] = {
                             lengths=(1, 2)),
         "roi_px": Field(None, "floats", "specimen region x0, y0, x1, y1 [px]; None = find the box interior", optional=True,
                         lengths=(4,)),
+        "mirror": Field(False, "bool", "mirror every photo left-right as it is read, for photos in which the lower "
+                        "half moves to the left (a camera behind the box, a box that shears leftwards); the tables, "
+                        "model and figures then show the mirrored view, roi_px stays in the photo's own pixels"),
         "correct_camera_motion": Field(False, "bool", "measure the camera's own motion between photos on the parts "
                                        "beside the upper (fixed) half and remove it from the tracks"),
     },
@@ -416,6 +419,16 @@ def resolve_threads(cfg: Mapping, parallel_runs: int = 1) -> dict:
                     "sample case); set run.threads = 0 to share the cores, or run.processes = 1",
                     threads, runs, threads * runs, cores)
     return out
+
+
+def photo_roi(imaging: Mapping, width_px: int):
+    """``imaging.roi_px`` (given on the photo as stored) in the photo as read, which
+    ``imaging.mirror`` mirrors left-right; ``imaging`` is the config's [imaging] table."""
+    if not imaging.get("mirror"):
+        return imaging["roi_px"]
+    from imaging.io import mirror_roi
+
+    return mirror_roi(imaging["roi_px"], width_px)
 
 
 def friction_angles(cfg: Mapping) -> list[float]:

@@ -40,6 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--roi", type=_floats, default=None, help="specimen region x0,y0,x1,y1 [px] (default: found)")
     p.add_argument("--box-width-cm", type=float, default=None, help="inner width of the box [cm] (default 20 or the case file)")
     p.add_argument("--overlay", default=None, help="PNG to draw the fitted circles on")
+    p.add_argument("--mirror", action="store_true", default=None,
+                   help="mirror the photo left-right, for a lower half that moves to the left (imaging.mirror)")
 
 
 def _settings(args) -> dict:
@@ -54,6 +56,7 @@ def _settings(args) -> dict:
         "distortion": list(img["distortion"]),
         "roi_px": img["roi_px"],
         "box_width_m": float(app["width_m"]),
+        "mirror": bool(img["mirror"]),
     }
     if args.px_per_cm is not None:
         s["px_per_cm"] = args.px_per_cm
@@ -65,6 +68,8 @@ def _settings(args) -> dict:
         s["distortion"] = args.distortion
     if args.roi is not None:
         s["roi_px"] = args.roi
+    if args.mirror:
+        s["mirror"] = True
     if args.box_width_cm is not None:
         s["box_width_m"] = args.box_width_cm / 100.0
     if s["px_per_cm"] is not None and not s["px_per_cm"] > 0:
@@ -81,19 +86,20 @@ def _settings(args) -> dict:
 def run(args) -> int:
     from imaging.detect import detect, format_summary
     from imaging.io import read_image
+    from pipeline.case import photo_roi
 
     s = _settings(args)
     out = Path(args.output)
     if out.exists() and out.is_dir():
         raise ImagingError(f"output path is a folder: {out}; give a file name such as particles.csv")
-    image = read_image(args.photo)
+    image = read_image(args.photo, mirror=s["mirror"])
     res = detect(
         image,
         px_per_cm=s["px_per_cm"],
         diameters_cm=s["diameters_cm"],
         free_sizes=s["free_sizes"],
         distortion=s["distortion"],
-        roi_px=s["roi_px"],
+        roi_px=photo_roi(s, image.shape[1]),
         box_width_m=s["box_width_m"],
     )
     text = format_summary(res.summary)

@@ -42,7 +42,7 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     from imaging.io import read_image, write_csv_atomic
     from imaging.track import SERIES_COLUMNS, TRACK_COLUMNS, detect_rods, rods_from_table, track_series
-    from pipeline.case import load_config
+    from pipeline.case import load_config, photo_roi
     from pipeline.model_stages import read_particle_table
     from pipeline.run_case import camera_mask, camera_note, lower_half_shift, shift_note
 
@@ -65,7 +65,8 @@ def run(args) -> int:
         base = Path(args.meta).parent if args.meta else Path(".")
         afters = [str(case_path(base, d["file"], "photo")) for d in during]
         shifts_m = [d["x_m"] for d in during]
-    before = read_image(args.before)
+    mirror = img_cfg["mirror"]
+    before = read_image(args.before, mirror=mirror)
     if args.particles:
         rods = rods_from_table(args.particles, lens_k=img_cfg["distortion"],
                                px_per_m=px_per_cm * 100.0 if px_per_cm is not None else None)
@@ -76,9 +77,9 @@ def run(args) -> int:
     else:
         rods, det = detect_rods(before, px_per_cm=px_per_cm, diameters_cm=img_cfg["diameters_cm"],
                                 free_sizes=img_cfg["free_sizes"], distortion=img_cfg["distortion"],
-                                roi_px=img_cfg["roi_px"], box_width_m=cfg["apparatus"]["width_m"])
+                                roi_px=photo_roi(img_cfg, before.shape[1]), box_width_m=cfg["apparatus"]["width_m"])
         table = {"id": rods.ids, "y_m": det.xy_m[:, 1], "r_m": det.r_m}
-    images = [read_image(a) for a in afters]
+    images = [read_image(a, mirror=mirror) for a in afters]
     ppm = rods.px_per_m
     # the box's x axis on screen (y down), turned by the tilt the frame was levelled by
     ex, ey = math.cos(math.radians(rods.tilt_deg)), -math.sin(math.radians(rods.tilt_deg))

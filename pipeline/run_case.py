@@ -36,7 +36,7 @@ import numpy as np
 from imaging.errors import ImagingError
 from imaging.io import near_names
 from pipeline import compare as cmp
-from pipeline.case import case_path, friction_angles, load_config, resolve_threads, usable_cores
+from pipeline.case import case_path, friction_angles, load_config, photo_roi, resolve_threads, usable_cores
 from pipeline.errors import ConfigError
 from pipeline.stages import StageResult, hold_folder, output_folder, run_stage
 
@@ -168,7 +168,7 @@ def _run_chain(case: Path, cfg: dict, out: Path, photo_before: Path, during: lis
     img_cfg = {"imaging": cfg["imaging"], "width_m": cfg["apparatus"]["width_m"]}
 
     def do_detect(folder: Path):
-        return _detect(read_image(photo_before), cfg, folder)
+        return _detect(read_image(photo_before, mirror=cfg["imaging"]["mirror"]), cfg, folder)
 
     stages.append(run_stage("detect", out / "detect", [photo_before], img_cfg, do_detect, force,
                             outputs=["particles.csv"]))
@@ -470,7 +470,7 @@ def _detect(image, cfg: dict, folder: Path) -> dict:
 
     im = cfg["imaging"]
     res = detect(image, px_per_cm=im["px_per_cm"], diameters_cm=None if im["free_sizes"] else im["diameters_cm"],
-                 free_sizes=im["free_sizes"], distortion=im["distortion"], roi_px=im["roi_px"],
+                 free_sizes=im["free_sizes"], distortion=im["distortion"], roi_px=photo_roi(im, image.shape[1]),
                  box_width_m=cfg["apparatus"]["width_m"])
     return json.loads(json.dumps(res.write_outputs(folder / "particles.csv", image, folder / "overlay.png"),
                                  default=str))
@@ -482,10 +482,11 @@ def _track(photo_before: Path, photos: list[Path], during: list[dict], particles
     from imaging.track import rods_from_table, track_series
     from pipeline.model_stages import read_particle_table
 
-    before = read_image(photo_before)
+    mirror = cfg["imaging"]["mirror"]
+    before = read_image(photo_before, mirror=mirror)
     afters = []
     for p in photos:
-        img = read_image(p)
+        img = read_image(p, mirror=mirror)
         if img.shape[:2] != before.shape[:2]:
             raise ImagingError(f"photo {p.name} is {img.shape[1]}x{img.shape[0]} px but the photo before shearing is "
                                f"{before.shape[1]}x{before.shape[0]} px; use photos from the same camera set-up")
@@ -527,6 +528,10 @@ def shift_note(item: dict) -> str | None:
     x, dx = item["x_m"], item.get("lower_half_dx_m", float("nan"))
     if not (x > 0 and np.isfinite(dx)) or abs(dx - x) <= SHIFT_MISMATCH_FRAC * x:
         return None
+    if abs(dx + x) <= SHIFT_MISMATCH_FRAC * x:
+        return (f"photo {item['file']}: the lower half moved {dx * 1e3:.2f} mm in it, to the left, but the model's "
+                "moves to the right: set imaging.mirror = true to mirror the photos (a camera behind the box, or a "
+                "box that shears leftwards)")
     return (f"photo {item['file']}: the lower half moved {dx * 1e3:.2f} mm in it, but its x_m is {x * 1e3:.2f} mm: "
             "check the photos' x_m (swapped photos? a photo upside down? the box sheared the other way?) and whether "
             "the camera moved (imaging.correct_camera_motion)")
@@ -589,6 +594,7 @@ def compare_snapshots(settle_dir: Path, shear_dir: Path, track_dir: Path, during
 
 
 def _figures_and_report(case, cfg, out, phis, during, folder, vector, warnings, stages) -> dict:
+    from imaging.io import read_image
     from pipeline.figures import write_figures
     from pipeline.report import write_case_report
 
@@ -596,7 +602,8 @@ def _figures_and_report(case, cfg, out, phis, during, folder, vector, warnings, 
     shear_dirs = [out / f"shear_{phi_tag(p)}" for p in phis]
     apparatus = case / "apparatus.csv"
     fs = write_figures(out, settle_dir=out / f"settle_{main}", shear_dirs=shear_dirs,
-                       photo=case / cfg["photos"]["before"], particles_csv=out / "detect" / "particles.csv",
+                       photo=read_image(case / cfg["photos"]["before"], mirror=cfg["imaging"]["mirror"]),
+                       particles_csv=out / "detect" / "particles.csv",
                        compare_dir=out / "compare" if during else None,
                        apparatus_csv=apparatus if apparatus.is_file() else None, vector=vector)
     timings = {s.name: s.wall_time_s for s in stages}

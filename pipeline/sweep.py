@@ -305,7 +305,8 @@ def task_detect(case_dir: str, cfg: dict, folder: str) -> dict:
         photo = case / cfg["photos"]["before"]
         check_photo_sizes(photo, [case / p["file"] for p in cfg["photos"]["during"]])
         img_cfg = {"imaging": cfg["imaging"], "width_m": cfg["apparatus"]["width_m"]}
-        st = run_stage("detect", Path(folder), [photo], img_cfg, lambda f: _detect(read_image(photo), cfg, f),
+        st = run_stage("detect", Path(folder), [photo], img_cfg,
+                       lambda f: _detect(read_image(photo, mirror=cfg["imaging"]["mirror"]), cfg, f),
                        outputs=["particles.csv"])
         return {"ok": True, "particles": str(Path(folder) / "particles.csv"), "stages": [_stage_info(st)]}
     except Exception as exc:  # reported in the run's row, the other runs go on

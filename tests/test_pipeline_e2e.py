@@ -254,3 +254,55 @@ def test_a_specimen_narrower_than_the_box_is_warned_about_once(case, tmp_path):
     assert proc.returncode == 2, err  # settling cannot end in 2 ms
     assert err.count("the rods span only") == 1, err
     assert "the rods span only 10 cm of the box's 20 cm width (50%)" in err
+
+
+def test_photos_mirrored_left_right_are_read_back_with_imaging_mirror(case, ran, tmp_path, capsys):
+    """A camera behind the box sees the lower half move to the left. The case's photos
+    mirrored (stored as lossless PNG under the same names: photos are read by content) give,
+    with imaging.mirror = true, the very particle table and tracks of the case itself; without
+    it, the lower half is said to move the wrong way, with the fix."""
+    import shutil
+
+    from imaging.io import read_image
+    from pipeline.run_case import _track, load_case, shift_note
+
+    mirrored = tmp_path / "mirrored"
+    shutil.copytree(case, mirrored)
+    names = ["before.jpg"] + [f"x{round(x * 1e4):03d}.jpg" for x in PHOTO_X]
+    for name in names:
+        ok, png = cv2.imencode(".png", cv2.cvtColor(read_image(case / name)[:, ::-1], cv2.COLOR_RGB2BGR))
+        (mirrored / name).write_bytes(png.tobytes())
+    # detection: the command line, with the region given on the photo as stored
+    capsys.readouterr()
+    table = tmp_path / "particles.csv"
+    assert main(["detect", str(mirrored / "before.jpg"), "--mirror", "-o", str(table), "--meta",
+                 str(mirrored / "case.toml")]) == 0
+    assert table.read_bytes() == (ran / "detect" / "particles.csv").read_bytes()
+    # a region is given on the photo as stored: mirrored with it
+    h, w = read_image(case / "before.jpg").shape[:2]
+    roi = [12.0, 5.0, w - 40.0, h - 8.0]
+    with_roi = [tmp_path / "roi.csv", tmp_path / "roi_mirrored.csv"]
+    assert main(["detect", str(case / "before.jpg"), "--roi", ",".join(map(str, roi)), "-o", str(with_roi[0]),
+                 "--meta", str(case / "case.toml")]) == 0
+    assert main(["detect", str(mirrored / "before.jpg"), "--mirror", "--roi",
+                 ",".join(map(str, [w - 1 - roi[2], roi[1], w - 1 - roi[0], roi[3]])), "-o", str(with_roi[1]),
+                 "--meta", str(mirrored / "case.toml")]) == 0
+    assert with_roi[0].read_bytes() == with_roi[1].read_bytes()
+    # tracking, as the run does it
+    photos = [mirrored / n for n in names[1:]]
+    during = [{"x_m": x} for x in PHOTO_X]
+    cfg, _ = load_case(mirrored, ["imaging.mirror=true"])
+    kept = _track(mirrored / "before.jpg", photos, during, table, cfg, tmp_path)
+    for x in PHOTO_X:
+        name = f"tracks_x{round(x * 1e4):03d}.csv"
+        assert (tmp_path / name).read_bytes() == (ran / "track" / name).read_bytes()
+    assert all(shift_note(item) is None for item in kept["photos"])
+    # not mirrored: the lower half moves to the left, and the note says what to set
+    cfg, _ = load_case(mirrored, [])
+    plain = tmp_path / "plain.csv"
+    assert main(["detect", str(mirrored / "before.jpg"), "-o", str(plain), "--meta", str(mirrored / "case.toml")]) == 0
+    (tmp_path / "w").mkdir()
+    wrong = _track(mirrored / "before.jpg", photos, during, plain, cfg, tmp_path / "w")
+    notes = [shift_note(item) for item in wrong["photos"]]
+    assert all(n is not None and "to the left, but the model's moves to the right: set imaging.mirror = true" in n
+               for n in notes), notes
