@@ -117,12 +117,13 @@ def _trial(x: float) -> float:
     return float(f"{x:.{TRIAL_DIGITS}g}")
 
 
-def load_record(case_dir) -> dict:
-    """The case's apparatus record (``apparatus.csv``) as arrays; ConfigError if absent."""
+def load_record(case_dir, width_m: float | None = None) -> dict:
+    """The case's apparatus record (``apparatus.csv``) as arrays, checked against the box's
+    inner width ``width_m`` where given; ConfigError if absent."""
     from pipeline.figures import load_apparatus_record
 
     path = Path(case_dir) / "apparatus.csv"
-    rec = load_apparatus_record(path)
+    rec = load_apparatus_record(path, width_m)
     if rec is None:
         raise ConfigError(f"{case_dir} has no apparatus.csv (x_m, y_m, shear_force_N_per_m); "
                           "calibration needs the apparatus record")
@@ -224,7 +225,9 @@ def calibrate(case_dir, fit: Mapping[str, tuple[float, float]], out_dir, overrid
         raise ConfigError(f"--rounds must be 0 or more, got {rounds}")
     case_dir = Path(case_dir)
     out = Path(out_dir)
-    record = load_record(case_dir)
+    from pipeline.run_case import load_case
+
+    record = load_record(case_dir, load_case(case_dir, overrides)[0]["apparatus"]["width_m"])
     lo = np.array([float(fit[n][0]) for n in names])
     hi = np.array([float(fit[n][1]) for n in names])
     grids = [np.linspace(a, b, coarse) for a, b in zip(lo, hi)]

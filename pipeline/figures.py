@@ -414,8 +414,11 @@ def load_compare_table(path) -> dict:
     return t
 
 
-def load_apparatus_record(path) -> dict | None:
-    """The lab's apparatus record (``x_m, y_m, shear_force_N_per_m``), or None if absent."""
+def load_apparatus_record(path, width_m: float | None = None) -> dict | None:
+    """The lab's apparatus record (``x_m, y_m, shear_force_N_per_m``), or None if absent.
+
+    With the box's inner width ``width_m`` [m], displacements of half of it or more are
+    refused as a unit slip (a column in cm or mm)."""
     if path is None or not Path(path).is_file():
         return None
     from pipeline.errors import ConfigError
@@ -434,6 +437,12 @@ def load_apparatus_record(path) -> dict | None:
     if text:
         raise ConfigError(f"{path}: column {text[0]} has entries that are not numbers; give metres and N/m as plain "
                           "numbers")
+    if width_m is not None:
+        for c in ("x_m", "y_m"):
+            big = np.nanmax(np.abs(t[c])) if np.isfinite(t[c]).any() else 0.0
+            if big >= 0.5 * width_m:
+                raise ConfigError(f"{path}: column {c} reaches {big:.4g} m, half the box's {width_m * 100:.3g} cm "
+                                  "width or more: give displacements in metres (is the column in cm or mm?)")
     return t
 
 

@@ -148,7 +148,8 @@ def run_case(case_dir, out_dir, overrides=None, force: bool = False, vector: boo
     check_photo_sizes(photo_before, [case / p["file"] for p in during])
     from pipeline.figures import load_apparatus_record
 
-    load_apparatus_record(case / "apparatus.csv")  # read by the figures at the end: refused now, not then
+    # read by the figures at the end: refused now, not then
+    load_apparatus_record(case / "apparatus.csv", cfg["apparatus"]["width_m"])
     # the folder is made only once every input has passed its checks; held, so that a second
     # run into it is refused instead of deleting this one's temporaries
     with hold_folder(out):

@@ -333,6 +333,9 @@ CASES = {
     "record_text": (_run_case_record(b"x_m,y_m,shear_force_N_per_m\n0.001,0,12.5 N\n"),
                     "apparatus.csv: column shear_force_N_per_m has entries that are not numbers"),
     "record_columns": (_run_case_record(b"x,y,F\n0.001,0,12.5\n"), "apparatus.csv lacks column(s) x_m, y_m"),
+    "record_in_cm": (_run_case_record(b"x_m,y_m,shear_force_N_per_m\n0.01,0,12.5\n0.5,0.02,13\n"),
+                     "apparatus.csv: column x_m reaches 0.5 m, half the box's 20 cm width or more: give displacements "
+                     "in metres (is the column in cm or mm?)"),
     # command-line options and tables
     "detect_roi_length": (_detect_option("--roi", "1,2,3"), "--roi takes x0,y0,x1,y1, got 3 values"),
     "detect_distortion_length": (_detect_option("--distortion", "0.1,0.2,0.3"), "--distortion takes k1 or k1,k2"),

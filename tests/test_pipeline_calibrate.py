@@ -114,3 +114,20 @@ def test_no_apparatus_record_exits_2(case, tmp_path, capsys):
     code = main(["calibrate", str(bare), "--fit", "material.phi_mu_deg=6:20", "-o", str(tmp_path / "out"), "--quiet"])
     err = capsys.readouterr().err
     assert code == 2 and "apparatus.csv" in err and len(err.strip().splitlines()) == 1
+
+
+def test_an_apparatus_record_in_millimetres_exits_2(case, tmp_path, capsys):
+    """x_m and y_m of the record written in mm: the calibration would have fitted the model's
+    curves to a test 1000 times longer."""
+    import shutil
+
+    mm = tmp_path / "mm"
+    shutil.copytree(case, mm)
+    rec = np.genfromtxt(case / "apparatus.csv", delimiter=",", names=True)
+    lines = ["x_m,y_m,shear_force_N_per_m"] + [f"{x * 1e3},{y * 1e3},{f}" for x, y, f in
+                                                zip(rec["x_m"], rec["y_m"], rec["shear_force_N_per_m"])]
+    (mm / "apparatus.csv").write_text("\n".join(lines) + "\n")
+    code = main(["calibrate", str(mm), "--fit", "material.phi_mu_deg=6:20", "-o", str(tmp_path / "out"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "apparatus.csv: column x_m reaches 1 m, half the box's 6 cm width or more: give displacements in metres" in err
