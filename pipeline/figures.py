@@ -112,6 +112,10 @@ STYLE = {
     "savefig.dpi": PNG_DPI,
     "figure.dpi": 100,
     "svg.fonttype": "none",  # text stays text in the SVG
+    # TrueType fonts embedded (subset) in PDF and EPS: journals' checks refuse Type 3 fonts,
+    # matplotlib's default
+    "pdf.fonttype": 42,
+    "ps.fonttype": 42,
     "image.interpolation": "antialiased",
 }
 
@@ -1520,7 +1524,7 @@ def _specimen_window(xy_m, r_m, bodies, poses=None, pad: float = 0.04):
 # --------------------------------------------------------------------------------------
 def save_figure(fig: Figure, path_without_suffix, vector: bool = False, dpi: int = PNG_DPI,
                 formats: tuple[str, ...] | None = None) -> list[Path]:
-    """Write ``PATH.png`` (and ``PATH.svg`` with ``vector``) atomically.
+    """Write ``PATH.png`` (and ``PATH.svg`` and ``PATH.pdf`` with ``vector``) atomically.
 
     ``formats`` (e.g. ``("png", "pdf")``) replaces the PNG/SVG choice. Metadata are fixed
     (no dates), so the same figure gives the same bytes.
@@ -1536,7 +1540,7 @@ def save_figure(fig: Figure, path_without_suffix, vector: bool = False, dpi: int
     from pipeline.stages import atomic_write
 
     if formats is None:
-        formats = ("png", "svg") if vector else ("png",)
+        formats = ("png", "svg", "pdf") if vector else ("png",)
     for fmt in formats:
         final = base.with_name(base.name + f".{fmt}")
 

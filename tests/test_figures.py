@@ -350,12 +350,17 @@ def test_every_figure_builds_and_is_written(case, loaded, tmp_path):
     assert built["fig07_true_ratio"].axes[0].get_ylabel() == F.LABELS["ratio_t"]
 
 
-def test_svg_with_vector_and_no_temporary_files(loaded, tmp_path):
+def test_svg_and_pdf_with_vector_and_no_temporary_files(loaded, tmp_path):
     _, runs, _ = loaded
     paths = F.save_figure(F.fig07_true_ratio(runs), tmp_path / "f07", vector=True, dpi=TEST_DPI)
-    assert [p.suffix for p in paths] == [".png", ".svg"]
+    assert [p.suffix for p in paths] == [".png", ".svg", ".pdf"]
     assert paths[1].read_text(encoding="utf-8").lstrip().startswith("<?xml")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["f07.png", "f07.svg"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f07.pdf", "f07.png", "f07.svg"]
+    # a journal's PDF check refuses Type 3 fonts (matplotlib's default): TrueType, embedded
+    pdf = paths[2].read_bytes()
+    assert pdf.startswith(b"%PDF") and b"/Type3" not in pdf and b"/FontFile2" in pdf
+    again = F.save_figure(F.fig07_true_ratio(runs), tmp_path / "again", vector=True, dpi=TEST_DPI)
+    assert again[2].read_bytes() == pdf  # no date, same bytes
 
 
 def test_fits_up_to_the_peak_recover_the_stress_dilatancy_line(loaded):
