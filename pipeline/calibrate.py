@@ -225,9 +225,14 @@ def calibrate(case_dir, fit: Mapping[str, tuple[float, float]], out_dir, overrid
         raise ConfigError(f"--rounds must be 0 or more, got {rounds}")
     case_dir = Path(case_dir)
     out = Path(out_dir)
+    from pipeline.figures import record_ratio_note
     from pipeline.run_case import load_case
 
-    record = load_record(case_dir, load_case(case_dir, overrides)[0]["apparatus"]["width_m"])
+    cfg = load_case(case_dir, overrides)[0]
+    record = load_record(case_dir, cfg["apparatus"]["width_m"])
+    note = record_ratio_note(record, cfg["test"]["surcharge_Pa"], cfg["apparatus"]["width_m"])
+    if note:
+        log.warning("%s", note)
     lo = np.array([float(fit[n][0]) for n in names])
     hi = np.array([float(fit[n][1]) for n in names])
     grids = [np.linspace(a, b, coarse) for a, b in zip(lo, hi)]

@@ -450,6 +450,30 @@ def load_apparatus_record(path, width_m: float | None = None) -> dict | None:
     return t
 
 
+#: the range of peak stress ratios (shear force / normal load) a direct shear test of rods
+#: gives; an apparatus record outside it is warned about as a unit slip in its force
+RECORD_RATIO_RANGE = (0.05, 3.0)
+
+
+def record_ratio_note(record: dict | None, surcharge_Pa: float, width_m: float) -> str | None:
+    """A warning where the record's peak shear force is implausible against the surcharge's
+    normal load (``surcharge_Pa`` on the box's ``width_m``, N per metre of rod length): a
+    force in N or kgf instead of N/m. None where it is plausible, or cannot be judged."""
+    load = float(surcharge_Pa) * float(width_m)
+    if record is None or not load > 0:
+        return None
+    force = np.asarray(record["shear_force_N_per_m"], float)
+    if not np.isfinite(force).any():
+        return None
+    peak = float(np.nanmax(np.abs(force))) / load
+    lo, hi = RECORD_RATIO_RANGE
+    if lo <= peak <= hi:
+        return None
+    return (f"apparatus.csv: the peak shear force is {peak:.3g} times the normal load ({load:.4g} N/m from "
+            "test.surcharge_Pa and apparatus.width_m), outside the usual 0.05-3: shear_force_N_per_m is per metre "
+            "of rod length (a force in N divided by the rods' length in m; kgf times 9.81)")
+
+
 def photo_extent_m(particles: dict, image_shape) -> tuple[float, float, float, float] | None:
     """Extent (left, right, bottom, top) of a photo in the physical frame, m.
 

@@ -146,24 +146,29 @@ def run_case(case_dir, out_dir, overrides=None, force: bool = False, vector: boo
     photo_before = case / cfg["photos"]["before"]
     during = sorted(cfg["photos"]["during"], key=lambda p: p["x_m"])
     check_photo_sizes(photo_before, [case / p["file"] for p in during])
-    from pipeline.figures import load_apparatus_record
+    from pipeline.figures import load_apparatus_record, record_ratio_note
 
     # read by the figures at the end: refused now, not then
-    load_apparatus_record(case / "apparatus.csv", cfg["apparatus"]["width_m"])
+    record = load_apparatus_record(case / "apparatus.csv", cfg["apparatus"]["width_m"])
+    notes = [n for n in [record_ratio_note(record, cfg["test"]["surcharge_Pa"], cfg["apparatus"]["width_m"])] if n]
+    for n in notes:
+        log.warning("%s", n)
     # the folder is made only once every input has passed its checks; held, so that a second
     # run into it is refused instead of deleting this one's temporaries
     with hold_folder(out):
-        return _run_chain(case, cfg, out, photo_before, during, force, vector, progress_factory or _no_progress, t0)
+        return _run_chain(case, cfg, out, photo_before, during, force, vector, progress_factory or _no_progress, t0,
+                          notes)
 
 
 def _run_chain(case: Path, cfg: dict, out: Path, photo_before: Path, during: list, force: bool, vector: bool,
-               bars, t0: float) -> dict:
-    """The stages of :func:`run_case`, in its held output folder."""
+               bars, t0: float, notes: list[str]) -> dict:
+    """The stages of :func:`run_case`, in its held output folder; ``notes``: the warnings
+    of the input checks, for the report."""
     from imaging.io import read_image
     from pipeline.model_stages import read_particle_table, span_warning
 
     stages: list[StageResult] = []
-    warnings: list[str] = []
+    warnings: list[str] = list(notes)
 
     # ---- detection
     img_cfg = {"imaging": cfg["imaging"], "width_m": cfg["apparatus"]["width_m"]}

@@ -441,3 +441,28 @@ def test_a_full_disk_at_the_command_line_says_so_with_the_fix(tmp_path, capsys, 
     assert lines[0].startswith(f"rodshear detect: error: cannot use {tmp_path}")
     assert lines[0].endswith("No space left on device; the disk is full: free some space, or write elsewhere "
                              "(-o); run the same command again to go on")
+
+
+def test_an_apparatus_force_in_newtons_is_warned_about(tmp_path, caplog):
+    """shear_force_N_per_m given in N for rods 5 cm long: 0.05 of its value, a peak stress
+    ratio of ~0.03 against the surcharge's normal load. The run says so before it starts
+    (and goes on: here it then stops at the blank photo)."""
+    from pipeline.figures import record_ratio_note
+
+    sample = Path(__file__).resolve().parents[1] / "sample_images" / "case1" / "apparatus.csv"
+    rec = np.genfromtxt(sample, delimiter=",", names=True)
+    table = {k: rec[k] for k in rec.dtype.names}
+    assert record_ratio_note(table, 49e3, 0.2) is None  # the sample: peak 0.58
+    in_newtons = dict(table, shear_force_N_per_m=table["shear_force_N_per_m"] * 0.05)
+    note = record_ratio_note(in_newtons, 49e3, 0.2)
+    peak = np.max(np.abs(table["shear_force_N_per_m"])) * 0.05 / (49e3 * 0.2)
+    assert 0.02 < peak < 0.04
+    assert note.startswith(f"apparatus.csv: the peak shear force is {peak:.3g} times") and "times the normal load (9800 N/m" in note
+    assert record_ratio_note(in_newtons, 0.0, 0.2) is None  # no surcharge: no judging
+    case = _case(tmp_path, '[photos]\nbefore = "before.png"\n')
+    lines = ["x_m,y_m,shear_force_N_per_m"] + [f"{x},{y},{f}" for x, y, f in zip(
+        in_newtons["x_m"], in_newtons["y_m"], in_newtons["shear_force_N_per_m"])]
+    (case / "apparatus.csv").write_text("\n".join(lines) + "\n")
+    with caplog.at_level("WARNING", logger="pipeline.run_case"):
+        assert main(["run", str(case), "-o", str(tmp_path / "out"), "--quiet"]) == 2
+    assert [r.getMessage() for r in caplog.records if r.name == "pipeline.run_case"] == [note]
