@@ -76,6 +76,11 @@ def results_lines(summary: dict) -> list[str]:
                 if "all" not in at:
                     continue
                 k = at["all"]
+                if x == 0:  # a second photo before shearing: what it shows moving is the noise
+                    lines.append(f"  photo at x = 0 (before shearing): the measurement's noise is "
+                                 f"{m['rmse_m'][k] * 1e6:.3g} um and {m['rotation_rmse_deg'][k]:.3g} deg RMS over "
+                                 f"{int(m['n'][k])} rods")
+                    continue
                 low = f" (lower half {m['correlation'][at['lower']]:.3f})" if "lower" in at else ""
                 signs = m["rotation_sign_agreement"][k]
                 lines.append(f"  photo at x = {x * 1e3:.1f} mm: displacements correlate at {m['correlation'][k]:.3f}"

@@ -206,6 +206,22 @@ def test_the_run_prints_its_main_figures(ran):
     assert results_lines({"stages": []}) == []
 
 
+def test_a_second_photo_before_shearing_is_reported_as_the_noise(tmp_path):
+    """A photo at x_m = 0 (taken again before shearing) has no displacement field to
+    correlate (the correlation is NaN): the run reports what it measures, the noise."""
+    from pipeline.cli_run import results_lines
+
+    (tmp_path / "metrics.csv").write_text(
+        "x_m,region,n,rmse_m,mean_angle_deg,correlation,rotation_sign_agreement,rotation_rmse_deg\n"
+        "0,all,563,1.234e-05,nan,nan,nan,0.456\n0,lower,223,1.1e-05,nan,nan,nan,0.4\n"
+        "0.002,all,562,0.000186,4.0,0.988,0.823,4.78\n0.002,lower,223,6.5e-05,0.89,0.999,0.843,1.62\n")
+    lines = results_lines({"stages": [{"name": "compare", "folder": str(tmp_path)}]})
+    assert lines[1:] == [
+        "  photo at x = 0 (before shearing): the measurement's noise is 12.3 um and 0.456 deg RMS over 563 rods",
+        "  photo at x = 2.0 mm: displacements correlate at 0.988 (lower half 0.999) over 562 rods, rotation signs "
+        "agree for 82%"]
+
+
 def test_photos_whose_lower_half_did_not_move_by_their_x_m_are_warned_about(case, ran, tmp_path, capsys):
     """The tracked lower half moves with the box (this laboratory's rods lag it by 2-3 %): two
     photos with their x_m swapped are each said to have moved by the other's, by the run's
