@@ -331,7 +331,11 @@ def _read_with_pillow(data: bytes) -> np.ndarray | None:
 
 
 def to_float(img: np.ndarray) -> np.ndarray:
-    """Scale an image to float32 in [0, 1] (uint8 / 255, uint16 / 65535, float as is).
+    """Scale an image to float32 in [0, 1] (uint8 / 255, float as is).
+
+    uint16 is divided by 2**bits - 1 for the bits its values use (at least 8): cameras of
+    10, 12 or 14 bits store their values in 16-bit files, and divided by 65535 a 10-bit photo
+    spans 0-0.016, which reads as blank.
 
     Parameters
     ----------
@@ -344,7 +348,8 @@ def to_float(img: np.ndarray) -> np.ndarray:
     if img.dtype == np.uint8:
         return img.astype(np.float32) / np.float32(255.0)
     if img.dtype == np.uint16:
-        return img.astype(np.float32) / np.float32(65535.0)
+        bits = max(8, int(img.max()).bit_length()) if img.size else 16
+        return img.astype(np.float32) / np.float32(2**bits - 1)
     if np.issubdtype(img.dtype, np.integer):
         info = np.iinfo(img.dtype)
         return (img.astype(np.float32) - info.min) / np.float32(info.max - info.min)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -240,6 +241,27 @@ def test_read_image_by_content(tmp_path):
     rgba = np.dstack([rgb, np.full((20, 30), 255, np.uint8)])
     cv2.imwrite(str(tmp_path / "a.png"), cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA))
     assert read_image(tmp_path / "a.png").shape == (20, 30, 3)
+
+
+@pytest.mark.parametrize("bits", [8, 10, 12, 16])
+def test_a_photo_of_fewer_bits_in_a_16_bit_file_is_read_at_its_depth(tmp_path, bits):
+    """Machine-vision cameras write 10- or 12-bit values into 16-bit PNG or TIFF files. Divided
+    by 65535 a 10-bit photo spanned 0-0.016 and was refused as blank; read at the depth its
+    values use, it gives the rods of the 8-bit photo."""
+    import cv2
+
+    from imaging.io import read_image
+
+    sample = Path(__file__).resolve().parents[1] / "sample_images" / "case1" / "before.jpg"
+    grey = cv2.cvtColor(read_image(sample), cv2.COLOR_RGB2GRAY)
+    ref = detect(grey, px_per_cm=40.0, distortion=(-0.02, 0.0))
+    deep = np.round(grey.astype(np.float64) * (2**bits - 1) / 255.0).astype(np.uint16)
+    cv2.imwrite(str(tmp_path / "deep.png"), deep)
+    img = read_image(tmp_path / "deep.png")
+    assert img.dtype == np.uint16 and int(img.max()).bit_length() <= bits
+    res = detect(img, px_per_cm=40.0, distortion=(-0.02, 0.0))
+    assert len(res) == len(ref) == 563
+    assert np.max(np.hypot(*(res.xy_px - ref.xy_px).T)) < 0.05  # rounding to the depth only
 
 
 def _turned(image: np.ndarray, deg: float) -> np.ndarray:
