@@ -109,7 +109,13 @@ def face_image(img: np.ndarray, channel: str = "auto") -> tuple[np.ndarray, str]
     }
     best, best_s = "lum", -1.0
     for name in C.GREY_CANDIDATES:
-        s = _otsu_separability(sub[name]())
+        g = sub[name]()
+        lo, hi = np.percentile(g, (1, 99))
+        if hi - lo < C.BLANK_RANGE:
+            # a channel the light hardly reaches (a photo lit in one colour): its few grey
+            # levels split cleanly, so Otsu's measure favours it, but it shows nothing
+            continue
+        s = _otsu_separability(g)
         if s > best_s + 0.01:  # prefer the earlier (less noisy) candidate on ties
             best, best_s = name, s
     return np.ascontiguousarray(cands[best]()), best

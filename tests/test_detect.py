@@ -243,6 +243,22 @@ def test_read_image_by_content(tmp_path):
     assert read_image(tmp_path / "a.png").shape == (20, 30, 3)
 
 
+def test_a_photo_lit_in_one_colour_is_read_in_that_colour():
+    """Red light: the green and blue channels hold a few grey levels of noise. Those split
+    cleanly, so Otsu's measure chose green, and the photo was refused as blank."""
+    import cv2
+
+    from imaging.detect import face_image
+    from imaging.io import read_image
+
+    sample = Path(__file__).resolve().parents[1] / "sample_images" / "case1" / "before.jpg"
+    grey = cv2.cvtColor(read_image(sample), cv2.COLOR_RGB2GRAY)
+    rng = np.random.default_rng(0)
+    red = np.dstack([grey, rng.integers(0, 4, grey.shape), rng.integers(0, 3, grey.shape)]).astype(np.uint8)
+    assert face_image(red)[1] in ("lum", "R", "max")
+    assert len(detect(red, px_per_cm=40.0, distortion=(-0.02, 0.0))) == 563
+
+
 @pytest.mark.parametrize("bits", [8, 10, 12, 16])
 def test_a_photo_of_fewer_bits_in_a_16_bit_file_is_read_at_its_depth(tmp_path, bits):
     """Machine-vision cameras write 10- or 12-bit values into 16-bit PNG or TIFF files. Divided
