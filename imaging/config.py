@@ -116,6 +116,11 @@ EDGE_CUT_R = 0.25
 #: cuts through the specimen (counted: a tight crop of the sample photo 1; cut 15 px into
 #: its rods 89 against the 87 lost; the renderer photo at 30 px/cm cut so, 29 of its 76 lost)
 EDGE_CUT_WARN_RODS = 3
+#: a place among the fitted rods (inside the hull of their centres) where the face mask is
+#: bright and uncovered over a disc of this fraction of the small radius looks like a rod
+#: no circle was fitted to (sharp sample photos: none; blurred ones that lose 12-22 rods:
+#: 7-17 such places)
+UNFITTED_FACE_R = 0.5
 
 # --- size estimate (free sizes or unknown scale) -------------------------------------------
 #: fits of the first, size-agnostic pass that count for the size estimate (real rod

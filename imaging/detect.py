@@ -665,6 +665,11 @@ def draw_overlay(image: np.ndarray, res: DetectionResult) -> np.ndarray:
             cv2.line(out, c, e, (255, 255, 0), 1, cv2.LINE_AA, sh)
         cv2.putText(out, str(i), (int(x - 0.4 * r), int(y + 0.2 * r)), cv2.FONT_HERSHEY_SIMPLEX, font_scale,
                     (255, 255, 255), 1, cv2.LINE_AA)
+    for x, y in res.summary.get("unfitted_faces_px", []):  # what looks like a rod without a fit: a red X
+        a = 0.6 * rmin
+        for dx, dy in ((a, a), (a, -a)):
+            cv2.line(out, (int(round((x - dx) * mul)), int(round((y - dy) * mul))),
+                     (int(round((x + dx) * mul)), int(round((y + dy) * mul))), (255, 0, 0), 2, cv2.LINE_AA, sh)
     return out
 
 
@@ -698,6 +703,8 @@ def format_summary(s: dict) -> str:
             f"gap median {g['median_gap_px']:.3f} px, rms |gap| {g['rms_gap_px']:.3f} px = {g['rms_gap_m'] * 1e3:.4f} mm"
         )
     lines.append(f"markers read: {s.get('n_markers', 0)} of {s.get('n_rods', 0)}")
+    if s.get("unfitted_faces_px"):
+        lines.append(f"places that look like rods without a fitted circle: {len(s['unfitted_faces_px'])}")
     lines += [f"warning: {w}" for w in s.get("warnings", [])]
     return "\n".join(lines)
 
@@ -947,6 +954,40 @@ def _cut_by_the_edges(fit: CircleFit, shape, r_lo: float, r_hi: float, r_small: 
         beyond = {"left": r[i] - x[i], "right": x[i] + r[i] - w, "top": r[i] - y[i], "bottom": y[i] + r[i] - h}
         out[max(beyond, key=beyond.get)] += 1
     return out
+
+
+def _unfitted_faces(fs: np.ndarray, xy: np.ndarray, r: np.ndarray, r_small: float, r_max: float) -> np.ndarray:
+    """Places that look like rod faces but hold no fitted rod [px, (K, 2)]: inside the hull
+    of the fitted centres (not the free surface or the plate), the face mask of ``fs``
+    bright and outside every fitted circle (``xy``, ``r`` + 1.5 px) over a disc of
+    :data:`config.UNFITTED_FACE_R` of the small radius. One place per such patch. A bright
+    patch larger than a large rod's face (a wall beside the rods of a sheared photo) or one
+    that reaches the photo's edge (a rod the edge cuts, warned about on its own) is none."""
+    if len(xy) < 3:
+        return np.zeros((0, 2))
+    sh = 4  # cv2 drawing with 4 fractional bits
+    face = (fs > C.FACE_THRESHOLD).astype(np.uint8)
+    covered = np.zeros_like(face)
+    for (x, y), rr in zip(xy, r):
+        cv2.circle(covered, (int(round(x * 16)), int(round(y * 16))), int(round((rr + 1.5) * 16)), 1, -1,
+                   cv2.LINE_8, sh)
+    region = np.zeros_like(face)
+    cv2.fillPoly(region, [cv2.convexHull(np.round(xy).astype(np.int32).reshape(-1, 1, 2))], 1)
+    free = face & (1 - covered)
+    n, lab, stats, _c = cv2.connectedComponentsWithStats(free, connectivity=8)
+    h, w = free.shape
+    x0, y0, bw, bh, area = (stats[:, k] for k in range(5))
+    keep = (area <= 1.5 * math.pi * r_max**2) & (x0 > 0) & (y0 > 0) & (x0 + bw < w) & (y0 + bh < h)
+    keep[0] = False  # the background label
+    free = keep[lab].astype(np.uint8) & region
+    dt = cv2.distanceTransform(free, cv2.DIST_L2, 5)
+    n, core = cv2.connectedComponents((dt >= C.UNFITTED_FACE_R * r_small).astype(np.uint8))
+    if n < 2:
+        return np.zeros((0, 2))
+    # the deepest point of each patch, inside a face (two lost neighbours make one patch,
+    # whose centroid would fall on their contact)
+    rc = ndimage.maximum_position(dt, core, np.arange(1, n))
+    return np.array([[c, r_] for r_, c in rc], np.float64)
 
 
 def _concat_fits(a: CircleFit, b: CircleFit) -> CircleFit:
@@ -1282,6 +1323,12 @@ def detect(
     warnings = []
     if nominal and px_per_cm is not None:
         warnings.append(_check_overlaps(gaps, xy_m, r_m, px_per_m))
+    unfitted = _unfitted_faces(fs, xy, r_px, r_small, r_max)
+    if len(unfitted):
+        at = ", ".join(f"({x:.0f}, {y:.0f})" for x, y in unfitted[:5]) + (", ..." if len(unfitted) > 5 else "")
+        warnings.append(f"{len(unfitted)} place(s) among the rods look like rod faces but hold no fitted rod, at "
+                        f"{at} px (marked on the overlay): a model built from this photo misses those rods; check "
+                        "the overlay, or use a sharper photo")
     sharp = float(np.median(inl)) if len(inl) else 1.0
     if sharp < C.UNSHARP_INLIER_FRAC:
         warnings.append(f"the rod outlines are unsharp (a median {100 * sharp:.0f} % of the edge rays agree with each "
@@ -1310,6 +1357,7 @@ def detect(
         "mass_ratio": [float(m / mass.sum()) for m in mass] if mass.sum() > 0 else [],
         "neighbour_gaps": gaps,
         "n_markers": int(np.sum(np.isfinite(mdeg))),
+        "unfitted_faces_px": np.round(unfitted, 1).tolist(),
         "edge_agreement_median": sharp,
         "warnings": warnings,
         "seconds": {"setup": t_setup - t0, "fit": t_fit - t_setup, "classify": t_cls - t_fit, "markers": t_mk - t_cls,

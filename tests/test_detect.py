@@ -332,6 +332,35 @@ def test_an_unsharp_photo_is_warned_about(photo30, caplog):
     assert "warning: the rod outlines are unsharp" in res.summary_text()
 
 
+def test_the_places_of_rods_blur_lost_are_named(photo30):
+    """Where detection lost a rod, its face is still bright and no circle covers it: those
+    places are named (and marked on the overlay). Checked against the renderer's truth: each
+    named place lies on a rod that was not found, or where such rods meet; a sharp photo
+    names none."""
+    import cv2
+    from scipy.spatial import cKDTree
+
+    t = photo30.truth
+    xy_t, r_t = np.column_stack([t["x_px"], t["y_px"]]), np.asarray(t["r_px"])
+    sharp = detect(photo30.image, px_per_cm=30.0, distortion=photo30.lens.k)
+    assert sharp.summary["unfitted_faces_px"] == []
+    res = detect(cv2.GaussianBlur(photo30.image, (0, 0), 2.0), px_per_cm=30.0, distortion=photo30.lens.k)
+    found = cKDTree(res.xy_px).query(xy_t)[0] < 0.5 * r_t
+    lost = np.nonzero(~found)[0]
+    places = np.asarray(res.summary["unfitted_faces_px"])
+    assert len(lost) >= 10 and len(places) >= len(lost) / 3   # 17 of 45 (blur hides some faces)
+    # on a lost rod, or where lost rods meet (three touching equal discs: 2r/sqrt(3) from each)
+    d, k = cKDTree(xy_t[lost]).query(places)
+    assert np.all(d <= 1.2 * r_t[lost][k]), (d, r_t[lost][k])
+    assert len(set(k.tolist())) == len(places)  # one place per rod or cluster
+    warning = [w for w in res.summary["warnings"] if "look like rod faces but hold no fitted rod" in w]
+    assert warning and warning[0].startswith(f"{len(places)} place(s) among the rods")
+    x, y = places[0]
+    assert f"({x:.0f}, {y:.0f})" in warning[0]
+    over = res.overlay(photo30.image)
+    assert tuple(over[int(round(y)), int(round(x))]) == (255, 0, 0)  # the red X's centre
+
+
 def test_a_photo_that_cuts_through_the_specimen_is_warned_about(photo30):
     """Cropped into the rods, a photo loses those its edges cut, with no other sign (the
     renderer photo cut 15 px into its rods on every side: the rods that lie across the edges
