@@ -966,10 +966,11 @@ def _unfitted_faces(fs: np.ndarray, xy: np.ndarray, r: np.ndarray, r_small: floa
     if len(xy) < 3:
         return np.zeros((0, 2))
     sh = 4  # cv2 drawing with 4 fractional bits
+    mul = 1 << sh
     face = (fs > C.FACE_THRESHOLD).astype(np.uint8)
     covered = np.zeros_like(face)
     for (x, y), rr in zip(xy, r):
-        cv2.circle(covered, (int(round(x * 16)), int(round(y * 16))), int(round((rr + 1.5) * 16)), 1, -1,
+        cv2.circle(covered, (int(round(x * mul)), int(round(y * mul))), int(round((rr + 1.5) * mul)), 1, -1,
                    cv2.LINE_8, sh)
     region = np.zeros_like(face)
     cv2.fillPoly(region, [cv2.convexHull(np.round(xy).astype(np.int32).reshape(-1, 1, 2))], 1)

@@ -20,7 +20,8 @@ def add_arguments(parser):
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                         help="override a case-file key (repeatable)")
     parser.add_argument("--force", action="store_true", help="redo every stage")
-    parser.add_argument("--vector", action="store_true", help="also write the figures as SVG and PDF (fonts embedded as TrueType)")
+    parser.add_argument("--vector", action="store_true",
+                        help="also write the figures as SVG and PDF (fonts embedded as TrueType)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 

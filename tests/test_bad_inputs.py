@@ -457,7 +457,7 @@ def test_an_apparatus_force_in_newtons_is_warned_about(tmp_path, caplog):
     note = record_ratio_note(in_newtons, 49e3, 0.2)
     peak = np.max(np.abs(table["shear_force_N_per_m"])) * 0.05 / (49e3 * 0.2)
     assert 0.02 < peak < 0.04
-    assert note.startswith(f"apparatus.csv: the peak shear force is {peak:.3g} times") and "times the normal load (9800 N/m" in note
+    assert note.startswith(f"apparatus.csv: the peak shear force is {peak:.3g} times the normal load (9800 N/m")
     assert record_ratio_note(in_newtons, 0.0, 0.2) is None  # no surcharge: no judging
     case = _case(tmp_path, '[photos]\nbefore = "before.png"\n')
     lines = ["x_m,y_m,shear_force_N_per_m"] + [f"{x},{y},{f}" for x, y, f in zip(

@@ -130,4 +130,5 @@ def test_an_apparatus_record_in_millimetres_exits_2(case, tmp_path, capsys):
     code = main(["calibrate", str(mm), "--fit", "material.phi_mu_deg=6:20", "-o", str(tmp_path / "out"), "--quiet"])
     err = capsys.readouterr().err
     assert code == 2 and len(err.strip().splitlines()) == 1, err
-    assert "apparatus.csv: column x_m reaches 1 m, half the box's 6 cm width or more: give displacements in metres" in err
+    assert ("apparatus.csv: column x_m reaches 1 m, half the box's 6 cm width or more: give displacements in "
+            "metres") in err
