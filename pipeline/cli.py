@@ -84,7 +84,8 @@ OS_ERROR_FIXES: dict[int, str] = {
 RESUME_HINTS: dict[str, str] = {
     "run": "run the same command again to go on: finished stages are kept and the shear tests "
            "resume from their last checkpoint",
-    "settle": "run the same command again to go on from the last checkpoint",
+    "settle": "run the same command again: it goes on from its last checkpoint, where it wrote one (every "
+              "~100 s of one core's work)",
     "shear": "add --resume to go on from the last checkpoint",
     "sweep": "run the same command again: finished runs are kept and a stopped one resumes",
     "calibrate": "run the same command again: finished evaluations are kept",
