@@ -205,10 +205,15 @@ def summary_rows(*, detection: dict | None = None, particles: dict | None = None
 def pooled_metrics(metrics: list[dict]) -> dict:
     """Per photo tag: links n and the n-weighted pool of the regions' metrics.
 
-    RMSEs pool as sqrt(sum n rmse^2 / sum n); shares and means as n-weighted means.
+    RMSEs pool as sqrt(sum n rmse^2 / sum n); shares and means as n-weighted means. Where a
+    photo has a row of all its rods (``region = "all"``, as :func:`pipeline.compare.metrics_rows`
+    writes), that row is the pool: adding the regions to it counted every link twice.
     """
+    whole = {float(m["x_m"]) for m in metrics if m.get("region") == "all" and "x_m" in m}
     out: dict = {}
     for m in metrics:
+        if m.get("x_m") is not None and float(m["x_m"]) in whole and m.get("region") != "all":
+            continue
         try:
             x, n = float(m["x_m"]), float(m.get("n", 0) or 0)
         except (KeyError, TypeError, ValueError):

@@ -151,6 +151,17 @@ def test_case_report_from_stage_folders(tmp_path):
     assert "75 / 0.07 mm / 0.80 / 1.10°" in text
 
 
+def test_pooled_metrics_take_the_row_of_all_rods_where_there_is_one():
+    """metrics.csv has a row of all rods before the regions' rows: the report's summary gave
+    a photo of 563 rods 1126 links (the regions added to the whole)."""
+    rows = [{"x_m": 0.004, "region": "all", "n": 75, "rmse_m": 2e-4, "rotation_rmse_deg": 2.0,
+             "rotation_sign_agreement": 0.8}]
+    rows += [{"x_m": 0.004, "region": r, "n": 25, "rmse_m": v, "rotation_rmse_deg": 2.0, "rotation_sign_agreement": 0.8}
+             for r, v in (("lower", 1e-4), ("shear", 2e-4), ("upper", np.sqrt(12e-8 - 5e-8)))]
+    p = R.pooled_metrics(rows)["x040"]
+    assert p["n"] == 75 and p["rmse_m"] == pytest.approx(2e-4) and p["rotation_sign_agreement"] == pytest.approx(0.8)
+
+
 def test_pooled_metrics_weight_regions_by_links():
     rows = [{"x_m": 0.004, "region": "lower", "n": 30, "rmse_m": 1e-4, "rotation_rmse_deg": 1.0,
              "rotation_sign_agreement": 1.0},
