@@ -191,12 +191,23 @@ def _atomic_savez(path: Path, arrays: dict) -> None:
     dem_io.atomic_write(path, lambda tmp: _savez_to(tmp, arrays))
 
 
-def git_revision() -> str | None:
-    """The git revision of the installed source tree, if it is a checkout."""
+#: the source the results depend on, for the "+modified" mark of :func:`git_revision`
+SOURCE_PATHS = ("dem", "imaging", "pipeline", "pyproject.toml")
+
+
+def git_revision(root: Path | None = None) -> str | None:
+    """The git revision of the installed source tree, if it is a checkout, with "+modified"
+    where its source (:data:`SOURCE_PATHS`) differs from that revision: a run of changed code
+    must not be recorded as the revision's."""
+    root = Path(__file__).resolve().parents[1] if root is None else Path(root)
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
-                             text=True, timeout=5)
-        return out.stdout.strip() or None if out.returncode == 0 else None
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5)
+        rev = out.stdout.strip() if out.returncode == 0 else ""
+        if not rev:
+            return None
+        st = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", *SOURCE_PATHS], cwd=root,
+                            capture_output=True, text=True, timeout=5)
+        return rev + "+modified" if st.returncode == 0 and st.stdout.strip() else rev
     except (OSError, subprocess.SubprocessError):
         return None
 

@@ -395,3 +395,28 @@ def test_settle_bad_input(tmp_path, capsys, setup, args, fragment):
     assert fragment in err
     assert len(err.strip().splitlines()) == 1
     assert not (out / "state.npz").exists()
+
+
+def test_the_recorded_revision_says_when_the_source_was_modified(tmp_path):
+    """Run records carry the git revision; a run of changed code says so."""
+    import subprocess
+
+    from dem.shear import git_revision
+
+    def git(*a):
+        subprocess.run(["git", *a], cwd=tmp_path, check=True, capture_output=True)
+
+    (tmp_path / "dem").mkdir()
+    (tmp_path / "dem" / "x.py").write_text("a = 1\n")
+    (tmp_path / "notes.txt").write_text("n\n")
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.email=t@t", "-c", "user.name=t", "commit", "-q", "-m", "c")
+    rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tmp_path, capture_output=True, text=True).stdout.strip()
+    assert git_revision(tmp_path) == rev
+    (tmp_path / "notes.txt").write_text("m\n")  # not source
+    (tmp_path / "dem" / "new.py").write_text("b = 2\n")  # untracked
+    assert git_revision(tmp_path) == rev
+    (tmp_path / "dem" / "x.py").write_text("a = 2\n")
+    assert git_revision(tmp_path) == rev + "+modified"
+    assert git_revision(tmp_path / "nowhere") is None
