@@ -434,7 +434,8 @@ def write_report(out_dir, *, title: str = "rodshear report", figures=None, summa
     if timings:
         rows = [(stage, _fmt(float(t), 4)) for stage, t in timings.items() if t is not None]
         total = sum(float(t) for t in timings.values() if t is not None)
-        rows.append(("total", _fmt(total, 4)))
+        # not the run's duration: stages of the friction angles run side by side
+        rows.append(("sum of the stages' times", _fmt(total, 4)))
         parts.append(_table(("stage", "wall time (s)"), rows, numeric_cols=(1,)))
     else:
         parts.append("<p>No timings were given.</p>")

@@ -96,7 +96,7 @@ def test_report_embeds_every_figure_and_parses(pngs):
     assert "case <No. 1>" in text  # escaped in the source, restored by the parser
     assert "<No. 1>" not in path.read_text(encoding="utf-8")
     assert "few links in photo x040 (n = 7)" in text
-    assert "abc" in text and "32.5" in text  # provenance and the total time
+    assert "abc" in text and "sum of the stages' times 32.5" in text  # provenance and the stages' total
     assert not list(folder.glob(".*tmp*"))
 
 
