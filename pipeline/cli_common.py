@@ -83,14 +83,26 @@ class _LineBar:
               file=self.stream, flush=True)
 
 
+def _terminal_columns() -> int:
+    """Width of the terminal stderr is on; 0 where it reports none (a pseudo-terminal made
+    without a size, as some containers and CI runners make them: tqdm then draws nothing)."""
+    import os
+
+    try:
+        return os.get_terminal_size(sys.stderr.fileno()).columns
+    except (OSError, ValueError):
+        return 0
+
+
 @contextlib.contextmanager
 def progress_bar(desc: str, total: float, unit: str, enabled: bool = True):
     """Progress on stderr, with a ``.to(value)`` method: a tqdm bar on a terminal, plain
-    lines (:class:`_LineBar`) where stderr goes to a file or a pipe, as in a batch job."""
+    lines (:class:`_LineBar`) where stderr goes to a file or a pipe, as in a batch job, or
+    to a terminal of no width."""
     if not enabled:
         yield _Bar(None)
         return
-    if not sys.stderr.isatty():
+    if not sys.stderr.isatty() or _terminal_columns() == 0:
         yield _LineBar(desc, total, unit, sys.stderr)
         return
     from tqdm import tqdm

@@ -69,6 +69,24 @@ def test_progress_bar_writes_lines_where_stderr_is_not_a_terminal(capsys):
     assert capsys.readouterr().err == ""
 
 
+def test_a_terminal_of_no_width_gets_lines(capsys, monkeypatch):
+    """A pseudo-terminal made without a size (some containers and CI runners): tqdm draws
+    nothing there, so progress comes as lines."""
+    import sys
+
+    import pipeline.cli_common as cc
+
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    monkeypatch.setattr(cc, "_terminal_columns", lambda: 0)
+    with progress_bar("shear phi16", 1.0, "cm") as bar:
+        bar.to(0.0)
+        bar.to(0.5)
+    assert capsys.readouterr().err.startswith("shear phi16: 50% (0.5/1 cm) in 0 s")
+    monkeypatch.setattr(cc, "_terminal_columns", lambda: 80)
+    with progress_bar("shear phi16", 1.0, "cm") as bar:
+        assert isinstance(bar, cc._Bar)
+
+
 def test_a_negative_first_lens_coefficient_is_a_value_not_an_option():
     argv = ["detect", "p.png", "-o", "p.csv", "--distortion", "-0.02,0", "--roi", "1,2,3,4"]
     with pytest.raises(SystemExit):  # what argparse alone makes of it: "expected one argument"
