@@ -65,7 +65,7 @@ def results_lines(summary: dict) -> list[str]:
                          f"{s['x_peak_m'] * 1e3:.2f} mm, residual {s['residual_ratio_apparent']:.3f}, max dy/dx "
                          f"{s['max_dilatancy_rate']:.3f}, energy balance error {s['max_energy_error']:.1e} of the external work")
         elif st["name"] == "track" and (folder / "stage.json").is_file():
-            from pipeline.run_case import camera_note
+            from pipeline.track_checks import camera_note
 
             value = json.loads((folder / "stage.json").read_text(encoding="utf-8")).get("value") or {}
             lines += [f"  photo {item['file']}: {camera_note(item['camera'])}" for item in value.get("photos", [])

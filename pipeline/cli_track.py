@@ -44,7 +44,7 @@ def run(args) -> int:
     from imaging.track import SERIES_COLUMNS, TRACK_COLUMNS, detect_rods, rods_from_table, track_series
     from pipeline.case import load_config, photo_roi
     from pipeline.model_stages import read_particle_table
-    from pipeline.run_case import camera_mask, camera_note, lower_half_shift, shift_note
+    from pipeline.track_checks import camera_mask, camera_note, lower_half_shift, shift_note
 
     cfg = load_config(args.meta, args.set)
     img_cfg = cfg["imaging"]

@@ -226,7 +226,8 @@ def test_photos_whose_lower_half_did_not_move_by_their_x_m_are_warned_about(case
     """The tracked lower half moves with the box (this laboratory's rods lag it by 2-3 %): two
     photos with their x_m swapped are each said to have moved by the other's, by the run's
     tracking stage and by rodshear track."""
-    from pipeline.run_case import _track, load_case, shift_note
+    from pipeline.run_case import _track, load_case
+    from pipeline.track_checks import shift_note
 
     cfg, _ = load_case(case, [])
     photos = [case / f"x{round(x * 1e4):03d}.jpg" for x in PHOTO_X]
@@ -280,7 +281,8 @@ def test_photos_mirrored_left_right_are_read_back_with_imaging_mirror(case, ran,
     import shutil
 
     from imaging.io import read_image
-    from pipeline.run_case import _track, load_case, shift_note
+    from pipeline.run_case import _track, load_case
+    from pipeline.track_checks import shift_note
 
     mirrored = tmp_path / "mirrored"
     shutil.copytree(case, mirrored)
