@@ -44,7 +44,7 @@ def run(args) -> int:
     from imaging.track import SERIES_COLUMNS, TRACK_COLUMNS, detect_rods, rods_from_table, track_series
     from pipeline.case import load_config, photo_roi
     from pipeline.model_stages import read_particle_table
-    from pipeline.track_checks import camera_mask, camera_note, lower_half_shift, shift_note
+    from pipeline.track_checks import camera_mask, camera_note, lower_half, tracking_notes
 
     cfg = load_config(args.meta, args.set)
     img_cfg = cfg["imaging"]
@@ -78,7 +78,7 @@ def run(args) -> int:
         rods, det = detect_rods(before, px_per_cm=px_per_cm, diameters_cm=img_cfg["diameters_cm"],
                                 free_sizes=img_cfg["free_sizes"], distortion=img_cfg["distortion"],
                                 roi_px=photo_roi(img_cfg, before.shape[1]), box_width_m=cfg["apparatus"]["width_m"])
-        table = {"id": rods.ids, "y_m": det.xy_m[:, 1], "r_m": det.r_m}
+        table = {"id": rods.ids, "x_m": det.xy_m[:, 0], "y_m": det.xy_m[:, 1], "r_m": det.r_m}
     images = [read_image(a, mirror=mirror) for a in afters]
     ppm = rods.px_per_m
     # the box's x axis on screen (y down), turned by the tilt the frame was levelled by
@@ -102,10 +102,9 @@ def run(args) -> int:
         print(text)
         if fixed is not None:
             print(("" if s["camera"]["measured"] else "warning: ") + camera_note(s["camera"]))
-        if x_m is not None and rods.px_per_m is not None and table is not None:
-            note = shift_note({"file": Path(name).name, "x_m": x_m,
-                               "lower_half_dx_m": lower_half_shift(res, table, cfg["apparatus"]["lower_depth_m"])})
-            if note:
+        if rods.px_per_m is not None and table is not None:  # the scale check needs no x_m
+            for note in tracking_notes({"file": Path(name).name, "x_m": float("nan") if x_m is None else x_m,
+                                        **lower_half(res, table, cfg["apparatus"]["lower_depth_m"])}):
                 print(f"warning: {note}")
         if "warning" in s:
             print(f"warning: {s['warning']}")

@@ -39,7 +39,7 @@ from pipeline import compare as cmp
 from pipeline.case import case_path, friction_angles, load_config, photo_roi, resolve_threads, usable_cores
 from pipeline.errors import ConfigError
 from pipeline.stages import StageResult, hold_folder, output_folder, run_stage
-from pipeline.track_checks import camera_mask, camera_note, lower_half_shift, shift_note
+from pipeline.track_checks import camera_mask, camera_note, lower_half, tracking_notes
 
 log = logging.getLogger(__name__)
 
@@ -211,9 +211,7 @@ def _run_chain(case: Path, cfg: dict, out: Path, photo_before: Path, during: lis
             if item["linked_share"] < MIN_LINKED_SHARE:
                 warnings.append(f"photo {item['file']}: only {item['linked']} of {item['rods']} rods could be linked "
                                 "to the photo before shearing; it may show another specimen")
-            note = shift_note(item)
-            if note:
-                warnings.append(f"{note}; the model is compared at x_m")
+            warnings += [f"{note}; the model is compared at x_m" for note in tracking_notes(item)]
             if "camera" in item and not item["camera"]["measured"]:
                 warnings.append(f"photo {item['file']}: the camera's motion could not be measured "
                                 f"({item['camera']['note']}); its tracks are not corrected for it")
@@ -505,7 +503,7 @@ def _track(photo_before: Path, photos: list[Path], during: list[dict], particles
         linked = int(np.count_nonzero(res.linked))
         photos_info.append({"file": p.name, "x_m": d["x_m"], "rods": len(res), "linked": linked,
                             "linked_share": linked / max(1, len(res)),
-                            "lower_half_dx_m": lower_half_shift(res, table, cfg["apparatus"]["lower_depth_m"])})
+                            **lower_half(res, table, cfg["apparatus"]["lower_depth_m"])})
         if fixed is not None:
             photos_info[-1]["camera"] = res.summary["camera"]
             log.info("%s: %s", p.name, camera_note(res.summary["camera"]))

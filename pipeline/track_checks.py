@@ -4,6 +4,10 @@ lower half move by the photo's ``x_m``, and how did the camera itself move.
 * :func:`lower_half_shift` and :func:`shift_note`: the median horizontal displacement of
   the rods well inside the lower half against ``x_m``, and the warning where they differ
   (swapped photos, a mistyped ``x_m``, a photo upside down or mirrored, a camera bump).
+* :func:`lower_half_scale` and :func:`scale_note`: the lower half moves as one body, so the
+  distances between its rods keep their length unless the photo's scale changed (a zoom or
+  a refocus between the photos).
+* :func:`lower_half` and :func:`tracking_notes`: both measures of a photo, and its warnings.
 * :func:`camera_mask` and :func:`camera_note`: the region the camera's own motion is
   measured on (``imaging.correct_camera_motion``) and one line on what was found.
 """
@@ -15,6 +19,24 @@ import numpy as np
 #: the lower half's displacement tracked in a photo may differ from its x_m by this share
 #: (renderer laboratory: its rods lag the box by 2-3 %) before the run warns
 SHIFT_MISMATCH_FRAC = 0.25
+#: the distances between the lower half's rods may change by this share before the run warns
+#: of a changed scale. The lower half is not quite rigid: the nine sample photos read -0.12 to
+#: +0.01 %, the test case's photos (a 10 cm box) down to -0.15 %; a photo scaled by 1.003
+#: reads 0.28 %, by 1.01 0.99 %
+SCALE_CHANGE_WARN = 5e-3
+#: rods of the lower half used for the scale (evenly chosen where there are more)
+SCALE_MAX_RODS = 600
+
+
+def _deep_lower(res, table: dict, lower_depth_m: float):
+    """Linked rods well inside the lower half (centres a largest diameter below the shear
+    plane): their positions in the photo before [m] and their displacements."""
+    ids = table["id"] if "id" in table else np.arange(len(table["y_m"]))  # as rods_from_table numbers them
+    pos = {int(i): (float(x), float(y)) for i, x, y in zip(np.asarray(ids), table["x_m"], table["y_m"])}
+    margin = 2.0 * float(np.max(table["r_m"]))
+    xy0 = np.array([pos.get(int(i), (np.nan, np.nan)) for i in res.ids]).reshape(-1, 2)
+    deep = res.linked & (xy0[:, 1] < lower_depth_m - margin) & np.isfinite(res.d_m).all(axis=1)
+    return xy0[deep], res.d_m[deep], margin
 
 
 def lower_half_shift(res, table: dict, lower_depth_m: float) -> float:
@@ -23,12 +45,46 @@ def lower_half_shift(res, table: dict, lower_depth_m: float) -> float:
 
     ``res`` is the photo's :class:`imaging.track.TrackResult`, ``table`` the particle
     table of the photo before (:func:`pipeline.model_stages.read_particle_table`)."""
-    ids = table["id"] if "id" in table else np.arange(len(table["y_m"]))  # as rods_from_table numbers them
-    y_of = dict(zip(np.asarray(ids).astype(int).tolist(), np.asarray(table["y_m"], float).tolist()))
-    margin = 2.0 * float(np.max(table["r_m"]))
-    y = np.array([y_of.get(int(i), np.nan) for i in res.ids])
-    deep = res.linked & (y < lower_depth_m - margin) & np.isfinite(res.d_m[:, 0])
-    return float(np.median(res.d_m[deep, 0])) if deep.any() else float("nan")
+    _xy0, d, _m = _deep_lower(res, table, lower_depth_m)
+    return float(np.median(d[:, 0])) if len(d) else float("nan")
+
+
+def lower_half_scale(res, table: dict, lower_depth_m: float) -> float:
+    """Median relative change of the distances between rods well inside the lower half, from
+    the photo before to this one (pairs farther apart than ten largest radii); NaN with too
+    few. The lower half moves as one body: a change is the photo's scale (0.003 = 0.3 %)."""
+    xy0, d, margin = _deep_lower(res, table, lower_depth_m)
+    if len(xy0) > SCALE_MAX_RODS:
+        keep = np.linspace(0, len(xy0) - 1, SCALE_MAX_RODS).round().astype(int)
+        xy0, d = xy0[keep], d[keep]
+    i, j = np.triu_indices(len(xy0), 1)
+    before = np.hypot(*(xy0[i] - xy0[j]).T)
+    after = np.hypot(*((xy0[i] + d[i]) - (xy0[j] + d[j])).T)
+    far = before > 5.0 * margin
+    return float(np.median(after[far] / before[far]) - 1.0) if np.count_nonzero(far) >= 10 else float("nan")
+
+
+def lower_half(res, table: dict, lower_depth_m: float) -> dict:
+    """Both measures of a tracked photo's lower half, as its ``photos`` item keeps them."""
+    return {"lower_half_dx_m": lower_half_shift(res, table, lower_depth_m),
+            "lower_half_scale": lower_half_scale(res, table, lower_depth_m)}
+
+
+def scale_note(item: dict) -> str | None:
+    """A warning where the distances between the lower half's rods changed: the camera's
+    zoom or distance changed between the photos; None where they kept their length."""
+    s = item.get("lower_half_scale", float("nan"))
+    if not np.isfinite(s) or abs(s) <= SCALE_CHANGE_WARN:
+        return None
+    return (f"photo {item['file']}: the distances between the lower half's rods are {100 * abs(s):.2f} % "
+            f"{'larger' if s > 0 else 'smaller'} than in the photo before, though it moves as one body: the "
+            "camera's zoom or distance changed between the photos (autofocus? a refocus?), which moves every track "
+            "by that share of its distance from the photo's centre; fix the focus and zoom")
+
+
+def tracking_notes(item: dict) -> list[str]:
+    """The warnings of a tracked photo's ``photos`` item: its lower half's shift and scale."""
+    return [n for n in (shift_note(item), scale_note(item)) if n]
 
 
 def shift_note(item: dict) -> str | None:

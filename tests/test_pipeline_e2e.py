@@ -324,3 +324,41 @@ def test_photos_mirrored_left_right_are_read_back_with_imaging_mirror(case, ran,
     notes = [shift_note(item) for item in wrong["photos"]]
     assert all(n is not None and "to the left, but the model's moves to the right: set imaging.mirror = true" in n
                for n in notes), notes
+
+
+def test_a_photo_whose_scale_changed_is_warned_about(case, ran, tmp_path, capsys):
+    """A refocus or zoom between the photos scales the later photo: the lower half still
+    seems to move by about x_m, but the distances between its rods, which move as one body,
+    change by the scale. Measured on the case's photos and on them scaled by 1.01."""
+    from imaging.io import read_image
+    from pipeline.run_case import _track, load_case
+    from pipeline.track_checks import SCALE_CHANGE_WARN, tracking_notes
+
+    cfg, _ = load_case(case, [])
+    photos = [case / f"x{round(x * 1e4):03d}.jpg" for x in PHOTO_X]
+    during = [{"x_m": x} for x in PHOTO_X]
+    (tmp_path / "kept").mkdir()
+    kept = _track(case / "before.jpg", photos, during, ran / "detect" / "particles.csv", cfg, tmp_path / "kept")
+    for item in kept["photos"]:
+        assert abs(item["lower_half_scale"]) < SCALE_CHANGE_WARN / 2 and tracking_notes(item) == []
+    zoomed = []
+    for p in photos:
+        img = read_image(p)
+        h, w = img.shape[:2]
+        m = cv2.getRotationMatrix2D(((w - 1) / 2, (h - 1) / 2), 0.0, 1.01)
+        zoomed.append(tmp_path / f"zoomed_{p.stem}.png")
+        ok, png = cv2.imencode(".png", cv2.cvtColor(cv2.warpAffine(img, m, (w, h), flags=cv2.INTER_CUBIC,
+                                                                   borderMode=cv2.BORDER_REFLECT), cv2.COLOR_RGB2BGR))
+        zoomed[-1].write_bytes(png.tobytes())
+    (tmp_path / "zoomed").mkdir()
+    got = _track(case / "before.jpg", zoomed, during, ran / "detect" / "particles.csv", cfg, tmp_path / "zoomed")
+    for item, plain in zip(got["photos"], kept["photos"]):
+        assert item["lower_half_scale"] - plain["lower_half_scale"] == pytest.approx(0.01, abs=0.001)
+        notes = tracking_notes(item)
+        assert len(notes) == 1 and notes[0].startswith(f"photo {item['file']}: the distances between the lower "
+                                                       f"half's rods are {100 * item['lower_half_scale']:.2f} % larger")
+    capsys.readouterr()
+    assert main(["track", str(case / "before.jpg"), str(zoomed[1]), "-o", str(tmp_path / "t.csv"), "--meta",
+                 str(case / "case.toml"), "--particles", str(ran / "detect" / "particles.csv"), "--quiet"]) == 0
+    said = [ln for ln in capsys.readouterr().out.splitlines() if "distances between the lower half's rods" in ln]
+    assert len(said) == 1 and said[0].startswith("warning: photo zoomed_x040.png:")
