@@ -45,15 +45,21 @@ def lower_half_shift(res, table: dict, lower_depth_m: float) -> float:
 
     ``res`` is the photo's :class:`imaging.track.TrackResult`, ``table`` the particle
     table of the photo before (:func:`pipeline.model_stages.read_particle_table`)."""
-    _xy0, d, _m = _deep_lower(res, table, lower_depth_m)
-    return float(np.median(d[:, 0])) if len(d) else float("nan")
+    return _median_dx(_deep_lower(res, table, lower_depth_m)[1])
 
 
 def lower_half_scale(res, table: dict, lower_depth_m: float) -> float:
     """Median relative change of the distances between rods well inside the lower half, from
     the photo before to this one (pairs farther apart than ten largest radii); NaN with too
     few. The lower half moves as one body: a change is the photo's scale (0.003 = 0.3 %)."""
-    xy0, d, margin = _deep_lower(res, table, lower_depth_m)
+    return _scale(*_deep_lower(res, table, lower_depth_m))
+
+
+def _median_dx(d: np.ndarray) -> float:
+    return float(np.median(d[:, 0])) if len(d) else float("nan")
+
+
+def _scale(xy0: np.ndarray, d: np.ndarray, margin: float) -> float:
     if len(xy0) > SCALE_MAX_RODS:
         keep = np.linspace(0, len(xy0) - 1, SCALE_MAX_RODS).round().astype(int)
         xy0, d = xy0[keep], d[keep]
@@ -66,8 +72,8 @@ def lower_half_scale(res, table: dict, lower_depth_m: float) -> float:
 
 def lower_half(res, table: dict, lower_depth_m: float) -> dict:
     """Both measures of a tracked photo's lower half, as its ``photos`` item keeps them."""
-    return {"lower_half_dx_m": lower_half_shift(res, table, lower_depth_m),
-            "lower_half_scale": lower_half_scale(res, table, lower_depth_m)}
+    xy0, d, margin = _deep_lower(res, table, lower_depth_m)
+    return {"lower_half_dx_m": _median_dx(d), "lower_half_scale": _scale(xy0, d, margin)}
 
 
 def scale_note(item: dict) -> str | None:
