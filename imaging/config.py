@@ -118,8 +118,8 @@ EDGE_CUT_R = 0.25
 EDGE_CUT_WARN_RODS = 3
 #: a place among the fitted rods (inside the hull of their centres) where the face mask is
 #: bright and uncovered over a disc of this fraction of the small radius looks like a rod
-#: no circle was fitted to (sharp sample photos: none; blurred ones that lose 12-22 rods:
-#: 7-17 such places)
+#: no circle was fitted to (the 12 sharp sample photos: none; blurred by 2.5 px, which loses
+#: 7-28 rods from each: 4-17 such places, 127 for 207 lost rods in all)
 UNFITTED_FACE_R = 0.5
 
 # --- size estimate (free sizes or unknown scale) -------------------------------------------
