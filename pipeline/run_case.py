@@ -148,9 +148,10 @@ def run_case(case_dir, out_dir, overrides=None, force: bool = False, vector: boo
 
     # read by the figures at the end: refused now, not then
     record = load_apparatus_record(case / "apparatus.csv", cfg["apparatus"]["width_m"])
-    notes = [n for n in [record_ratio_note(record, cfg["test"]["surcharge_Pa"], cfg["apparatus"]["width_m"])] if n]
-    for n in notes:
-        log.warning("%s", n)
+    note = record_ratio_note(record, cfg["test"]["surcharge_Pa"], cfg["apparatus"]["width_m"])
+    if note:
+        log.warning("%s", note)
+    notes = [note] if note else []
     # the folder is made only once every input has passed its checks; held, so that a second
     # run into it is refused instead of deleting this one's temporaries
     with hold_folder(out):
