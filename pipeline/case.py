@@ -113,6 +113,36 @@ SCHEMA: dict[str, dict[str, Field]] = {
 }
 
 
+#: Keys each cached stage reads, the only configuration in its key (``rodshear run`` and the
+#: sweep's sharing rule): a change to any other key leaves the stage's result standing.
+#: Detection (pipeline.run_case._detect): the imaging settings it is given and the box width.
+DETECT_KEYS = tuple(f"imaging.{k}" for k in ("px_per_cm", "diameters_cm", "free_sizes", "distortion", "roi_px",
+                                             "mirror")) + ("apparatus.width_m",)
+#: Tracking (pipeline.run_case._track): the photo list (files and their x_m), the photos'
+#: reading, lens model, camera-motion correction and the lower half's depth (its shift and
+#: scale checks); the rods come from detection's table, an input file.
+TRACK_KEYS = ("photos.during", "imaging.mirror", "imaging.distortion", "imaging.correct_camera_motion",
+              "apparatus.lower_depth_m")
+#: Settling (pipeline.model_stages.run_settle): model radii, the box, the contact law,
+#: surcharge and time step, the settling criteria; plus the seed and the threads (the order
+#: in which forces are summed).
+SETTLE_KEYS = (("imaging.diameters_cm", "imaging.free_sizes")
+               + tuple(f"apparatus.{k}" for k in SCHEMA["apparatus"])
+               + tuple(f"material.{k}" for k in SCHEMA["material"])
+               + ("test.surcharge_Pa", "test.dt_s")
+               + tuple(f"settle.{k}" for k in SCHEMA["settle"])
+               + ("run.seed", "run.threads"))
+
+
+def stage_settings(cfg: Mapping, keys: Iterable[str]) -> dict[str, Any]:
+    """The values of ``keys`` (``section.key``) in ``cfg``: the configuration part of a stage's key."""
+    out = {}
+    for key in keys:
+        section, _, name = key.partition(".")
+        out[key] = cfg[section][name]
+    return out
+
+
 def defaults() -> dict[str, dict[str, Any]]:
     """The default configuration (a fresh nested dict)."""
     return {s: {k: copy.deepcopy(f.default) for k, f in keys.items()} for s, keys in SCHEMA.items()}

@@ -36,7 +36,8 @@ import numpy as np
 from imaging.errors import ImagingError
 from imaging.io import near_names
 from pipeline import compare as cmp
-from pipeline.case import case_path, friction_angles, load_config, photo_roi, resolve_threads, usable_cores
+from pipeline.case import (DETECT_KEYS, SETTLE_KEYS, TRACK_KEYS, case_path, friction_angles, load_config, photo_roi,
+                           resolve_threads, stage_settings, usable_cores)
 from pipeline.errors import ConfigError
 from pipeline.stages import StageResult, hold_folder, output_folder, run_stage
 from pipeline.track_checks import camera_mask, camera_note, lower_half, tracking_notes
@@ -170,12 +171,10 @@ def _run_chain(case: Path, cfg: dict, out: Path, photo_before: Path, during: lis
     warnings: list[str] = list(notes)
 
     # ---- detection
-    img_cfg = {"imaging": cfg["imaging"], "width_m": cfg["apparatus"]["width_m"]}
-
     def do_detect(folder: Path):
         return _detect(read_image(photo_before, mirror=cfg["imaging"]["mirror"]), cfg, folder)
 
-    stages.append(run_stage("detect", out / "detect", [photo_before], img_cfg, do_detect, force,
+    stages.append(run_stage("detect", out / "detect", [photo_before], stage_settings(cfg, DETECT_KEYS), do_detect, force,
                             outputs=["particles.csv"]))
     particles = out / "detect" / "particles.csv"
     warnings += [f"photo {photo_before.name}: {w}" for w in (stages[-1].value or {}).get("warnings", [])]
@@ -205,7 +204,7 @@ def _run_chain(case: Path, cfg: dict, out: Path, photo_before: Path, during: lis
 
     if during:
         st = run_stage("track", out / "track", track_inputs,
-                       {"imaging": cfg["imaging"], "lower_depth_m": cfg["apparatus"]["lower_depth_m"]}, do_track, force,
+                       stage_settings(cfg, TRACK_KEYS), do_track, force,
                        outputs=[f"tracks_{photo_tag(p['x_m'])}.csv" for p in during])
         stages.append(st)
         for item in (st.value or {}).get("photos", []):
@@ -381,19 +380,18 @@ def _model_chain(job, bars=None, progress_queue=None) -> list[StageResult]:
     tag = phi_tag(phi)
     cfg_phi = json.loads(json.dumps(cfg))
     cfg_phi["material"]["phi_mu_deg"] = phi
-    settle_settings = {k: cfg_phi[k] for k in ("imaging", "apparatus", "material", "test", "settle")}
-    settle_settings["run"] = {"seed": cfg["run"]["seed"], "threads": cfg["run"]["threads"]}
+    run_settings = {"seed": cfg["run"]["seed"], "threads": cfg["run"]["threads"]}
 
     def do_settle(folder: Path):
         with bars(f"settle {tag}", 1.0, "of max time") as bar:
             return _small(run_settle(particles, folder, cfg_phi, progress=bar.to, check_span=False))
 
-    chain = [run_stage(f"settle_{tag}", out / f"settle_{tag}", [particles], settle_settings, do_settle, force,
+    chain = [run_stage(f"settle_{tag}", out / f"settle_{tag}", [particles], stage_settings(cfg_phi, SETTLE_KEYS), do_settle, force,
                        outputs=["state.npz"])]
     sc = json.loads(json.dumps(shear_cfg))
     sc["material"]["phi_mu_deg"] = phi
     chain.append(shear_stage(f"shear_{tag}", out / f"settle_{tag}", out / f"shear_{tag}", sc,
-                             settle_settings["run"], force, bars))
+                             run_settings, force, bars))
     return chain
 
 

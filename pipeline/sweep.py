@@ -19,11 +19,12 @@ varies); a group is the same over the varied keys the stage depends on (``common
 none does).
 
 Which stages a key affects (the sharing rule): a stage is shared by every run whose values
-of the keys that stage *reads* agree. Detection reads :data:`DETECT_KEYS`, tracking
-:data:`TRACK_KEYS`, settling :data:`SETTLE_KEYS` and everything detection reads (its input
-is detection's output). So varying only ``test.rate_m_per_s`` settles once per case;
+of the keys that stage *reads* agree. Detection reads :data:`pipeline.case.DETECT_KEYS`,
+tracking :data:`~pipeline.case.TRACK_KEYS`, settling :data:`~pipeline.case.SETTLE_KEYS`; tracking and
+settling also depend on everything detection reads (their input is detection's output). So varying only ``test.rate_m_per_s`` settles once per case;
 varying ``material.phi_mu_deg`` settles once per value, because the specimen settles with
-that friction; varying an ``imaging`` key detects, tracks and settles once per value.
+that friction; varying an ``imaging`` key that detection reads detects, tracks and settles
+once per value, ``imaging.correct_camera_motion`` only tracks once per value.
 ``run.seed`` counts for settling (conservatively: no model stage draws random numbers
 today, so runs that differ only in the seed give identical numbers). Where a case file lists
 several friction angles and the sweep does not vary ``material.phi_mu_deg``, the first
@@ -55,7 +56,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
-from pipeline.case import SCHEMA, parse_override
+from pipeline.case import DETECT_KEYS, SCHEMA, SETTLE_KEYS, TRACK_KEYS, parse_override, stage_settings
 from pipeline.errors import ConfigError
 from pipeline.stages import hold_folder, output_folder
 
@@ -69,18 +70,6 @@ ALIASES = {"seed": "run.seed"}
 #: Keys that cannot be varied: the photo list is the case itself; threads and processes are
 #: fixed by the sweep (one numba thread per Dask task).
 NOT_VARIABLE = ("photos.before", "photos.during", "run.threads", "run.processes")
-#: Keys the detection stage reads (pipeline.run_case: imaging settings and the box width).
-DETECT_KEYS = tuple(f"imaging.{k}" for k in SCHEMA["imaging"]) + ("apparatus.width_m",)
-#: Keys the tracking stage reads.
-TRACK_KEYS = tuple(f"imaging.{k}" for k in SCHEMA["imaging"])
-#: Keys the settling stage reads (pipeline.model_stages.run_settle): model radii, the box,
-#: the contact law, surcharge and time step, the settling criteria; plus the seed.
-SETTLE_KEYS = (("imaging.diameters_cm", "imaging.free_sizes")
-               + tuple(f"apparatus.{k}" for k in SCHEMA["apparatus"])
-               + tuple(f"material.{k}" for k in SCHEMA["material"])
-               + ("test.surcharge_Pa", "test.dt_s")
-               + tuple(f"settle.{k}" for k in SCHEMA["settle"])
-               + ("run.seed", "run.threads"))
 #: Numba threads of every task.
 TASK_THREADS = 1
 #: Seconds to wait for an existing scheduler before giving up.
@@ -304,8 +293,7 @@ def task_detect(case_dir: str, cfg: dict, folder: str) -> dict:
         case = Path(case_dir)
         photo = case / cfg["photos"]["before"]
         check_photo_sizes(photo, [case / p["file"] for p in cfg["photos"]["during"]])
-        img_cfg = {"imaging": cfg["imaging"], "width_m": cfg["apparatus"]["width_m"]}
-        st = run_stage("detect", Path(folder), [photo], img_cfg,
+        st = run_stage("detect", Path(folder), [photo], stage_settings(cfg, DETECT_KEYS),
                        lambda f: _detect(read_image(photo, mirror=cfg["imaging"]["mirror"]), cfg, f),
                        outputs=["particles.csv"])
         return {"ok": True, "particles": str(Path(folder) / "particles.csv"), "stages": [_stage_info(st)]}
@@ -326,17 +314,12 @@ def task_track(case_dir: str, cfg: dict, detect: dict, folder: str) -> dict:
         during = sorted(cfg["photos"]["during"], key=lambda p: p["x_m"])
         files = [case / p["file"] for p in during]
         particles = Path(detect["particles"])
-        st = run_stage("track", Path(folder), [photo, particles] + files, {"imaging": cfg["imaging"]},
+        st = run_stage("track", Path(folder), [photo, particles] + files, stage_settings(cfg, TRACK_KEYS),
                        lambda f: _track(photo, files, during, particles, cfg, f),
                        outputs=[f"tracks_{photo_tag(p['x_m'])}.csv" for p in during])
         return {"ok": True, "folder": folder, "stages": [_stage_info(st)]}
     except Exception as exc:
         return _failed(one_line(exc), "track")
-
-
-def _get(cfg: dict, key: str):
-    section, _, name = key.partition(".")
-    return cfg[section][name]
 
 
 def task_settle(cfg: dict, detect: dict, folder: str) -> dict:
@@ -350,8 +333,7 @@ def task_settle(cfg: dict, detect: dict, folder: str) -> dict:
         from pipeline.stages import run_stage
 
         particles = Path(detect["particles"])
-        settings = {k: _get(cfg, k) for k in SETTLE_KEYS}
-        st = run_stage("settle", Path(folder), [particles], settings,
+        st = run_stage("settle", Path(folder), [particles], stage_settings(cfg, SETTLE_KEYS),
                        lambda f: _small(run_settle(particles, f, cfg)), outputs=["state.npz"])
         return {"ok": True, "folder": folder, "stages": [_stage_info(st)]}
     except Exception as exc:

@@ -175,11 +175,30 @@ def test_photos_beyond_the_test_are_tracked_not_compared(ran, case, tmp_path):
                  "--set", "test.x_max_m=0.003"])
     assert code == 0
     run = json.loads((out / "run.json").read_text())
+    status = {s["name"]: s["status"] for s in run["stages"]}
+    # settling reads no key of the test but its surcharge and time step: it stands
+    assert status["detect"] == status["settle_phi16"] == status["track"] == "skipped"
+    assert status["shear_phi16"] == "ran"
     assert any("x040.jpg (0.4 cm)" in w and "not compared" in w for w in run["warnings"])
     metrics = _csv(out / "compare" / "metrics.csv")
     assert set(np.round(metrics["x_m"], 6)) == {0.002}
     assert (out / "track" / "tracks_x040.csv").is_file()  # the photo is still tracked
     assert "not compared" in (out / "report.html").read_text(encoding="utf-8")
+
+
+def test_the_camera_motion_correction_redoes_the_tracking_only(case, ran, tmp_path):
+    import shutil
+
+    out = tmp_path / "out"
+    shutil.copytree(ran, out)
+    code = main(["run", str(case), "-o", str(out), "--quiet", "--set", "test.rate_m_per_s=0.02",
+                 "--set", "imaging.correct_camera_motion=true"])
+    assert code == 0
+    run = json.loads((out / "run.json").read_text())
+    status = {s["name"]: s["status"] for s in run["stages"]}
+    assert status["track"] == "ran"
+    assert status["detect"] == status["settle_phi16"] == status["shear_phi16"] == "skipped"
+    assert "camera" in json.loads((out / "track" / "stage.json").read_text())["value"]["photos"][0]
 
 
 def test_the_run_prints_its_main_figures(ran):

@@ -228,5 +228,12 @@ def test_sharing_rule_follows_the_keys_each_stage_reads(case, tmp_path):
     # detection reads the box width, so tracking and settling follow it
     for attr in ("detect_dir", "track_dir", "settle_dir"):
         assert {getattr(r, attr).name for r in runs} == {"apparatus.width_m=0.06", "apparatus.width_m=0.061"}
+    # tracking checks the lower half's shift against its depth: it does not share across depths;
+    # the camera-motion correction acts in tracking only
+    runs = plan_sweep([case], {"apparatus.lower_depth_m": [0.025, 0.026],
+                               "imaging.correct_camera_motion": [False, True]}, tmp_path)
+    assert len({r.track_dir for r in runs}) == 4
+    assert {r.detect_dir.name for r in runs} == {"common"}
+    assert {r.settle_dir.name for r in runs} == {"apparatus.lower_depth_m=0.025", "apparatus.lower_depth_m=0.026"}
     assert parse_vary("material.phi_mu_deg=8, 12.5,8") == ("material.phi_mu_deg", [8, 12.5])
     assert parse_vary("test.dt_s=none,1e-7") == ("test.dt_s", [None, 1e-7])
