@@ -164,8 +164,10 @@ def _check_pixels(p: Path, width: int, height: int) -> None:
 
 def near_names(path) -> str:
     """A hint for a file that is not there, to add to the message: the same name in other
-    letter case (file names are case-sensitive here, not on Windows or macOS), or the
-    closest names beside it; "" when there is none."""
+    letter case (file names are case-sensitive here, not on Windows or macOS), the same name
+    with another extension, or the closest names of the same extension beside it; "" when
+    there is none. Names are compared without their extension, which alone made "tr.csv"
+    look like "nothere.csv"."""
     import difflib
 
     path = Path(path)
@@ -176,8 +178,16 @@ def near_names(path) -> str:
     same = [n for n in names if n.lower() == path.name.lower()]
     if same:
         return f" (there is {same[0]}: file names are case-sensitive; write it as it is spelt)"
-    close = difflib.get_close_matches(path.name, names, n=3, cutoff=0.6)
-    return f" (did you mean {' or '.join(close)}?)" if close else ""
+    stem, suffix = path.stem.lower(), path.suffix.lower()
+    other_type = [n for n in names if Path(n).stem.lower() == stem]
+    if other_type:
+        return f" (there is {' and '.join(other_type)})"
+    by_stem = {}
+    for n in names:
+        if Path(n).suffix.lower() == suffix:
+            by_stem.setdefault(Path(n).stem, n)
+    close = difflib.get_close_matches(path.stem, list(by_stem), n=3, cutoff=0.6)
+    return f" (did you mean {' or '.join(by_stem[c] for c in close)}?)" if close else ""
 
 
 def read_image(path: str | os.PathLike, mirror: bool = False) -> np.ndarray:

@@ -327,6 +327,7 @@ CASES = {
                         "(did you mean IMG_0001.JPG?)"),
     "detect_name_case": (_detect_misspelt("img_0001.jpg"), "(there is IMG_0001.JPG: file names are case-sensitive"),
     "detect_name_missing": (_detect_misspelt("photo.png"), "photo.png (check the path)"),
+    "detect_name_suffix": (_detect_misspelt("IMG_0001.png"), "IMG_0001.png (there is IMG_0001.JPG)"),
     # the apparatus record, refused before the model runs (it was read only for the figures)
     "record_semicolons": (_run_case_record(b"x_m;y_m;shear_force_N_per_m\n0,001;0;12,5\n"),
                           "apparatus.csv is separated by semicolons"),
@@ -466,3 +467,16 @@ def test_an_apparatus_force_in_newtons_is_warned_about(tmp_path, caplog):
     with caplog.at_level("WARNING", logger="pipeline.run_case"):
         assert main(["run", str(case), "-o", str(tmp_path / "out"), "--quiet"]) == 2
     assert [r.getMessage() for r in caplog.records if r.name == "pipeline.run_case"] == [note]
+
+
+def test_close_names_are_compared_without_their_extension(tmp_path):
+    """"nothere.csv" is not close to "tr.csv" (the shared ".csv" made it so before), a
+    shortened name still is, and a name with another extension is named."""
+    from imaging.io import near_names
+
+    for name in ("tr.csv", "trs.csv", "trc.csv", "x040.jpg", "before.jpg"):
+        (tmp_path / name).write_bytes(b"")
+    assert near_names(tmp_path / "nothere.csv") == ""
+    assert near_names(tmp_path / "x04.jpg") == " (did you mean x040.jpg?)"
+    assert near_names(tmp_path / "before.png") == " (there is before.jpg)"
+    assert near_names(tmp_path / "trs2.csv").startswith(" (did you mean trs.csv")
