@@ -536,8 +536,9 @@ def contact_lines(state: State) -> dict[str, np.ndarray]:
     -------
     dict
         ``"start"`` and ``"end"`` (ndarray of shape (C, 2), m): disc centre i to disc
-        centre j, or to the closest point of the wall feature; plus ``"kind"``,
-        ``"shear"``, ``"delta0"`` of :class:`dem.model.Contacts`.
+        centre j, or to the closest point of the wall feature; plus ``"kind"``, ``"i"``,
+        ``"j"`` (the other disc, or the body), ``"shear"``, ``"delta0"`` of
+        :class:`dem.model.Contacts`.
     """
     c = state.contacts
     xy = state.discs.xy
@@ -550,8 +551,8 @@ def contact_lines(state: State) -> dict[str, np.ndarray]:
             end[k] = _closest_point(state.bodies[c.j[k]], int(c.kind[k]), int(c.feature[k]), xy[c.i[k]])
         else:
             raise DEMError(f"contact {k} has unknown kind {c.kind[k]}")
-    return {"start": np.asarray(start, float), "end": end, "kind": c.kind.copy(),
-            "shear": c.shear.copy(), "delta0": c.delta0.copy()}
+    return {"start": np.asarray(start, float), "end": end, "kind": c.kind.copy(), "i": c.i.astype(np.int64),
+            "j": c.j.astype(np.int64), "shear": c.shear.copy(), "delta0": c.delta0.copy()}
 
 
 def _forces_to_lines(state: State, forces) -> dict[str, np.ndarray]:
@@ -587,7 +588,8 @@ def _forces_to_lines(state: State, forces) -> dict[str, np.ndarray]:
     normal = np.asarray(normal, float).reshape(-1, 2)
     tangent = np.column_stack([-normal[:, 1], normal[:, 0]])
     fvec = fn[:, None] * normal + ft[:, None] * tangent
-    return {"start": start, "end": end, "kind": kind, "fn": np.asarray(fn, float),
+    other = np.full(c, -1, np.int64) if j is None else j.astype(np.int64)
+    return {"start": start, "end": end, "kind": kind, "i": i.astype(np.int64), "j": other, "fn": np.asarray(fn, float),
             "ft": np.asarray(ft, float), "force": fvec, "force_magnitude": np.hypot(fvec[:, 0], fvec[:, 1])}
 
 

@@ -28,6 +28,7 @@ Record (``timeseries.csv``, SI units, forces per metre of rod):
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import math
@@ -179,7 +180,82 @@ def frame_arrays(sim: Simulation, cf=None) -> dict:
     for k in range(sim.n_bodies):
         pos, ang = sim.body_pose(k)
         out[f"body{k}_pose"] = np.array([pos[0], pos[1], ang])
+        vel, omega = sim.body_velocity(k)
+        out[f"body{k}_velocity"] = np.array([vel[0], vel[1], omega])
     return out
+
+
+#: Folder of a shear test's ParaView files (:func:`write_vtk`).
+VTK_FOLDER = "vtk"
+
+
+def write_vtk(shear_dir, name: str = "shear") -> Path:
+    """ParaView files of a finished shear test's snapshots: ``<shear_dir>/vtk/``.
+
+    Every snapshot in ``snapshots/`` (A, B, C and those at ``snapshots_at``; one entry per
+    record where two coincide) becomes ``<name>_particles_NNNNNN.vtu`` (centres with
+    radius, velocity, rotation, angular velocity), ``<name>_contacts_NNNNNN.vtu`` (the
+    touching contacts as lines with their normal and tangential force) and
+    ``<name>_bodies_NNNNNN.vtu`` (box halves and plate), in time order, with a ``.pvd`` time
+    series of each kind and ``index.csv`` (number, t_s, x_m, snapshot names). The radii,
+    masses and body shapes come from ``final_state.npz``. The folder is written whole under
+    another name and then put in place of the old one, so it is never half of one series
+    and half of another. Returns the particles' ``.pvd``.
+    """
+    shear_dir = Path(shear_dir)
+    final = shear_dir / "final_state.npz"
+    if not final.is_file():
+        raise DEMError(f"no finished shear test in {shear_dir} (final_state.npz is missing); run `rodshear shear` first")
+    base = dem_io.read_state_file(final).state
+    by_record: dict[int, list[tuple[str, dict]]] = {}
+    for path in sorted((shear_dir / "snapshots").glob("*.npz")):
+        with np.load(path, allow_pickle=False) as data:
+            arrays = dict(data)
+        by_record.setdefault(int(arrays["record_index"]), []).append((path.stem, arrays))
+    if not by_record:
+        raise DEMError(f"no snapshots in {shear_dir / 'snapshots'}; run the shear test again")
+    final_dir = shear_dir / VTK_FOLDER
+    work = shear_dir / (VTK_FOLDER + ".partial")
+    shutil.rmtree(work, ignore_errors=True)
+    series = dem_io.VTKSeries(work, name=name)
+    rows = ["index,t_s,x_m,snapshots"]
+    for n, k in enumerate(sorted(by_record)):
+        names = sorted(label for label, _ in by_record[k])
+        arrays = by_record[k][0][1]
+        series.write(_snapshot_state(base, arrays), forces={
+            key: arrays[f"contact_{key}"] for key in ("kind", "i", "j", "point", "normal", "fn", "ft")})
+        rows.append(f"{n},{float(arrays['t_s'])!r},{float(arrays['x_m'])!r},{' '.join(names)}")
+    dem_io.write_text(work / "index.csv", "\n".join(rows) + "\n")
+    old = shear_dir / (VTK_FOLDER + ".old")
+    shutil.rmtree(old, ignore_errors=True)
+    if final_dir.exists():
+        final_dir.rename(old)
+    work.rename(final_dir)
+    shutil.rmtree(old, ignore_errors=True)
+    return final_dir / f"{name}_particles.pvd"
+
+
+def _snapshot_state(base: State, arrays: dict) -> State:
+    """``base`` (radii, masses, bodies) moved to a snapshot's positions and velocities."""
+    st = copy.deepcopy(base)
+    d = st.discs
+    if arrays["xy_m"].shape != d.xy.shape:
+        raise DEMError(f"a snapshot holds {len(arrays['xy_m'])} rods but final_state.npz {d.n}: "
+                       "they are of different tests; run the shear test again")
+    d.xy = arrays["xy_m"].astype(np.float64)
+    d.v = arrays["v_m_per_s"].astype(np.float64)
+    d.theta = arrays["theta_rad"].astype(np.float64)
+    d.omega = arrays["omega_rad_per_s"].astype(np.float64)
+    for k, b in enumerate(st.bodies):
+        pose = arrays[f"body{k}_pose"]
+        b.position = pose[:2].astype(np.float64)
+        b.angle = float(pose[2])
+        # snapshots of runs before Dec 2026 hold no body velocities: unknown, not zero
+        vel = arrays.get(f"body{k}_velocity", np.full(3, np.nan))
+        b.velocity = vel[:2].astype(np.float64)
+        b.omega = float(vel[2])
+    st.time = float(arrays["t_s"])
+    return st
 
 
 def _savez_to(tmp: Path, arrays: dict) -> None:

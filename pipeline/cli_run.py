@@ -22,6 +22,8 @@ def add_arguments(parser):
     parser.add_argument("--force", action="store_true", help="redo every stage")
     parser.add_argument("--vector", action="store_true",
                         help="also write the figures as SVG and PDF (fonts embedded as TrueType)")
+    parser.add_argument("--vtk", action="store_true",
+                        help="also write each shear test's snapshots for ParaView (OUT/shear_phiNN/vtk/)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -40,6 +42,12 @@ def run(args) -> int:
         print(f"  {st['name']:<14} {st['status']:<8} {st['wall_time_s']:7.1f} s  -> {st['folder']}")
     for line in results_lines(summary):
         print(line)
+    if args.vtk:
+        from dem.shear import write_vtk
+
+        for st in summary["stages"]:
+            if st["name"].startswith("shear_"):
+                print(f"  ParaView: {write_vtk(st['folder'])}")
     for w in summary["warnings"]:
         print(f"warning: {w}")
     print(f"done in {summary['wall_time_s']:.1f} s; report: {out / 'report.html'}")

@@ -1,7 +1,8 @@
 """Run the direct shear test on a settled specimen.
 
 The lower half moves at the shear rate, the upper half is fixed, the plate is free under the
-surcharge; writes timeseries.csv, snapshots/, summary.json, run.json. Checkpoints during
+surcharge; writes timeseries.csv, snapshots/, summary.json, run.json (with --vtk also vtk/, the
+snapshots as a ParaView time series). Checkpoints during
 the run; --resume continues an interrupted run with the same record, bit for bit.
 """
 
@@ -15,6 +16,8 @@ def add_arguments(parser):
     parser.add_argument("settled", help="folder written by `rodshear settle` (or its state.npz)")
     parser.add_argument("-o", "--out", required=True, help="output folder")
     parser.add_argument("--resume", action="store_true", help="continue from the folder's checkpoint")
+    parser.add_argument("--vtk", action="store_true",
+                        help="also write the snapshots for ParaView (OUT/vtk/shear_particles.pvd, contacts, bodies)")
     add_config_arguments(parser)
 
 
@@ -37,4 +40,8 @@ def run(args) -> int:
         f"{s['rms_corrected_minus_true']:.3f}; energy error {s['max_energy_error']:.2e}; inertial number "
         f"{s['inertial_number']:.1e} -> {args.out}"
     )
+    if args.vtk:
+        from dem.shear import write_vtk
+
+        print(f"ParaView: {write_vtk(args.out)}")
     return 0

@@ -201,6 +201,24 @@ def test_the_camera_motion_correction_redoes_the_tracking_only(case, ran, tmp_pa
     assert "camera" in json.loads((out / "track" / "stage.json").read_text())["value"]["photos"][0]
 
 
+def test_vtk_writes_each_shear_test_for_paraview_without_running_it_again(case, ran, tmp_path, capsys):
+    import shutil
+    import xml.etree.ElementTree as ET
+
+    out = tmp_path / "out"
+    shutil.copytree(ran, out)
+    capsys.readouterr()
+    code = main(["run", str(case), "-o", str(out), "--quiet", "--set", "test.rate_m_per_s=0.02", "--vtk"])
+    assert code == 0
+    run = json.loads((out / "run.json").read_text())
+    assert all(s["status"] == "skipped" for s in run["stages"])
+    pvd = out / "shear_phi16" / "vtk" / "shear_particles.pvd"
+    assert f"ParaView: {pvd}" in capsys.readouterr().out
+    files = [d.get("file") for d in ET.parse(pvd).getroot().iter("DataSet")]
+    # A, the two photos' snapshots, B and C, less any two that fall on one record
+    assert 3 <= len(files) <= 5 and all((pvd.parent / f).is_file() for f in files)
+
+
 def test_the_run_prints_its_main_figures(ran):
     """rodshear run ends with one line per shear test and per compared photo, read from the
     shear test's summary and the comparison's metrics."""

@@ -203,6 +203,62 @@ def test_snapshots_reproduce_the_record(sheared):
             assert float(snap["x_m"]) == pytest.approx(rec["x_m"][k], rel=1e-9)
 
 
+def test_the_shear_test_in_paraview_files(sheared, tmp_path):
+    """`write_vtk` turns the snapshots into a ParaView time series; what it holds is checked
+    against the record (forces on the upper half, displacement and speed of the lower one)."""
+    import shutil
+    import xml.etree.ElementTree as ET
+
+    import meshio
+
+    from dem.shear import write_vtk
+
+    res, src = sheared[16.0]
+    folder = tmp_path / "shear"
+    shutil.copytree(src, folder)
+    (folder / "vtk").mkdir()
+    (folder / "vtk" / "stale_particles_000009.vtu").write_text("")  # of an earlier series: replaced
+    pvd = write_vtk(folder)
+    rec = read_timeseries(folder / "timeseries.csv")
+    index = np.genfromtxt(folder / "vtk" / "index.csv", delimiter=",", names=True, dtype=None, encoding="utf-8")
+    labels = [str(x) for x in index["snapshots"]]
+    assert labels[0] == "A" and labels[-1] == "C" and "x020" in " ".join(labels) and "B" in " ".join(labels)
+    sets = ET.parse(pvd).getroot().find("Collection").findall("DataSet")
+    times = [float(d.get("timestep")) for d in sets]
+    assert times == sorted(times) and len(set(times)) == len(times) == len(labels)
+    np.testing.assert_allclose(times, index["t_s"])
+    assert sorted(p.name for p in (folder / "vtk").glob("*_000009.vtu")) == []
+    assert not (folder / "vtk.partial").exists() and not (folder / "vtk.old").exists()
+
+    state = res.state
+    upper, lower = state.body_index("upper_box"), state.body_index("lower_box")
+    x0_lower = None
+    for n, (t, x) in enumerate(zip(index["t_s"], index["x_m"])):
+        k = int(np.argmin(np.abs(rec["t_s"] - t)))
+        assert rec["t_s"][k] == pytest.approx(t, rel=1e-7, abs=1e-15)   # the record keeps 8 digits
+        part = meshio.read(folder / "vtk" / f"shear_particles_{n:06d}.vtu")
+        assert len(part.points) == state.discs.n
+        np.testing.assert_array_equal(part.point_data["radius"], state.discs.r)
+        con = meshio.read(folder / "vtk" / f"shear_contacts_{n:06d}.vtu")
+        kind, fx = con.cell_data["kind"][0], con.cell_data["force"][0][:, 0]
+        ends = con.points[con.cells[0].data]   # (C, 2 ends, 3)
+        bodies = meshio.read(folder / "vtk" / f"shear_bodies_{n:06d}.vtu")
+        # the force the rods exert on the upper half: minus the force on the rods at its contacts
+        on_upper = (kind != 0) & (con.cell_data["j"][0] == upper)
+        np.testing.assert_allclose(ends[:, 0, :2], part.points[con.cell_data["i"][0], :2])
+        assert -fx[on_upper].sum() == pytest.approx(rec["force_upper_instant_N_per_m"][k], rel=1e-6)
+        # meshio merges the blocks of bodies with as many vertices: find the lower half by its cell data
+        lower_pts = np.concatenate([bodies.points[blk.data[ids == lower].ravel(), :2]
+                                    for blk, ids in zip(bodies.cells, bodies.cell_data["body"])])
+        if x0_lower is None:
+            x0_lower = lower_pts[:, 0].min()
+        assert lower_pts[:, 0].min() - x0_lower == pytest.approx(rec["x_m"][k], rel=1e-6, abs=1e-12)
+        v_lower = np.concatenate([v[ids == lower] for v, ids in zip(bodies.cell_data["velocity"],
+                                                                     bodies.cell_data["body"])])[0]
+        if x > 1e-3:  # past the ramp: the drive's speed
+            assert v_lower[0] == pytest.approx(0.02, rel=1e-6)
+
+
 def test_interrupted_run_resumes_bit_for_bit(app, truth, tmp_path):
     xy, r = truth
     law = paper_law(16.0)
