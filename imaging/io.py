@@ -275,6 +275,14 @@ def semicolon_table(path) -> str | None:
     return None
 
 
+def csv_rows(path) -> list[list[str]]:
+    """The rows of a CSV table (header first) as a spreadsheet may have saved it: a byte-order
+    mark is dropped and rows with nothing in them (blank lines, the ",,," a spreadsheet leaves
+    at the end) are skipped, for every reader of the toolkit's tables. OSError if unreadable."""
+    with open(path, newline="", encoding="utf-8-sig") as fh:
+        return [row for row in csv.reader(fh) if any(cell.strip() for cell in row)]
+
+
 def _exif_orientation(data: bytes) -> int:
     """The EXIF orientation tag (1-8) of an encoded photo; 1 (as stored) where it has none.
 

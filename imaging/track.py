@@ -295,16 +295,16 @@ def rods_from_table(particles_csv, lens_k=(0.0, 0.0), px_per_m: float | None = N
     """:class:`Rods` from a particles CSV of ``rodshear detect``, with the scale (unless
     ``px_per_m`` is given) and the tilt of its summary (:func:`particles_frame`); the
     table's markers, in the levelled frame, are turned back onto the screen."""
-    import csv
+    from imaging.io import csv_rows, semicolon_table
 
     path = Path(particles_csv)
     try:
-        with open(path, newline="", encoding="utf-8-sig") as fh:
-            rows = list(csv.DictReader(fh))
+        table = csv_rows(path)
     except OSError as exc:
         raise ImagingError(f"cannot read particles file {path}: {exc.strerror or exc}") from None
+    head = [h.strip() for h in table[0]] if table else []
+    rows = [dict(zip(head, r)) for r in table[1:]]
     need = ("x_px", "y_px", "r_px")
-    from imaging.io import semicolon_table
 
     separator = semicolon_table(path)
     if separator:

@@ -33,7 +33,6 @@ contacts on the plane were too few to show the trend clearly).
 
 from __future__ import annotations
 
-import csv
 import json
 import logging
 import math
@@ -392,9 +391,12 @@ def load_shear_run(folder, model: Model | None = None, label: str | None = None)
 
 
 def read_csv_columns(path) -> dict:
-    """A CSV with a header as a dict of columns (floats where every entry parses, else str)."""
-    with open(path, newline="", encoding="utf-8-sig") as fh:  # "-sig": as a spreadsheet may save it
-        rows = list(csv.reader(fh))
+    """A CSV with a header as a dict of columns (floats where every entry parses, else str);
+    empty rows are skipped (:func:`imaging.io.csv_rows`: read as rows of NaN they made
+    calibration refuse the record)."""
+    from imaging.io import csv_rows
+
+    rows = csv_rows(path)
     if not rows:
         return {}
     head = [h.strip() for h in rows[0]]

@@ -42,7 +42,7 @@ UPPER_MARGIN_M = 0.02
 def read_particle_table(path) -> dict[str, np.ndarray]:
     """Read the imaging stage's ``particles.csv`` (columns of :data:`REQUIRED_COLUMNS`)."""
     path = Path(path)
-    from imaging.io import near_names, semicolon_table
+    from imaging.io import csv_rows, near_names, semicolon_table
 
     if not path.is_file():
         raise DEMError(f"particle table not found: {path}{near_names(path)}; run `rodshear detect` first")
@@ -51,7 +51,8 @@ def read_particle_table(path) -> dict[str, np.ndarray]:
     if separator:
         raise DEMError(separator)
     try:
-        data = np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding="utf-8-sig", missing_values="",
+        lines = [",".join(row) for row in csv_rows(path)]  # empty rows left out
+        data = np.genfromtxt(lines, delimiter=",", names=True, dtype=None, encoding=None, missing_values="",
                              filling_values=np.nan)
     except (ValueError, OSError) as exc:
         # genfromtxt lists every bad line: the first two say what is wrong

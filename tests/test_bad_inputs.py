@@ -480,3 +480,27 @@ def test_close_names_are_compared_without_their_extension(tmp_path):
     assert near_names(tmp_path / "x04.jpg") == " (did you mean x040.jpg?)"
     assert near_names(tmp_path / "before.png") == " (there is before.jpg)"
     assert near_names(tmp_path / "trs2.csv").startswith(" (did you mean trs.csv")
+
+
+def test_a_particle_table_saved_by_a_spreadsheet_reads_as_the_original(tmp_path):
+    """particles.csv edited and saved by a spreadsheet: byte-order mark, CRLF, a row of empty
+    cells and blank lines at the end. The settling reader refused it ("cannot convert float
+    NaN to integer") and tracking read a rod at NaN."""
+    from imaging.track import rods_from_table
+    from pipeline.model_stages import read_particle_table
+
+    rng = np.random.default_rng(3)
+    n = 12
+    cols = {"id": np.arange(n), "x_px": rng.uniform(0, 500, n), "y_px": rng.uniform(0, 300, n),
+            "r_px": rng.uniform(8, 20, n), "x_m": rng.uniform(0, 0.2, n), "y_m": rng.uniform(0, 0.1, n),
+            "r_m": rng.uniform(0.002, 0.005, n), "size_class": rng.integers(0, 2, n)}
+    lines = [",".join(cols)] + [",".join(str(cols[c][k]) for c in cols) for k in range(n)]
+    plain, sheet = tmp_path / "plain.csv", tmp_path / "sheet.csv"
+    plain.write_text("\n".join(lines) + "\n")
+    with open(sheet, "w", encoding="utf-8-sig", newline="\r\n") as fh:
+        fh.write("\n".join(lines) + "\n" + "," * (len(cols) - 1) + "\n\n\n")
+    a, b = read_particle_table(plain), read_particle_table(sheet)
+    assert set(a) == set(b) and all(np.array_equal(a[k], b[k]) for k in a) and len(b["x_m"]) == n
+    ra, rb = rods_from_table(plain), rods_from_table(sheet)
+    np.testing.assert_array_equal(rb.xy_px, ra.xy_px)
+    assert len(rb.r_px) == n and np.all(np.isfinite(rb.xy_px))

@@ -132,3 +132,20 @@ def test_an_apparatus_record_in_millimetres_exits_2(case, tmp_path, capsys):
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     assert ("apparatus.csv: column x_m reaches 1 m, half the box's 6 cm width or more: give displacements in "
             "metres") in err
+
+
+def test_blank_rows_a_spreadsheet_leaves_in_the_record_are_skipped(case, tmp_path):
+    """apparatus.csv saved by a spreadsheet: byte-order mark, CRLF, an empty row of commas and
+    blank lines at the end. Read as rows of NaN, the blank rows made calibration refuse the
+    record ("need at least 3 rows of finite x_m")."""
+    from pipeline.calibrate import load_record
+
+    src = (case / "apparatus.csv").read_text()
+    n = len(src.strip().splitlines()) - 1
+    folder = tmp_path / "sheet"
+    folder.mkdir()
+    with open(folder / "apparatus.csv", "w", encoding="utf-8-sig", newline="\r\n") as fh:
+        fh.write(src.strip() + "\n,,\n\n\n")
+    rec = load_record(folder, width_m=0.06)
+    assert rec["x_m"].size == n and np.all(np.isfinite(rec["x_m"]))
+    np.testing.assert_array_equal(rec["x_m"], load_record(case, width_m=0.06)["x_m"])
