@@ -50,6 +50,32 @@ def _looks_like_image(head: bytes) -> bool:
     return any(head.startswith(sig) for sig in _SIGNATURES)
 
 
+#: Suffixes of camera raw files. Most are TIFF inside, and OpenCV decodes their first image,
+#: often a thumbnail: a NEF's 160 x 120 px preview was read as the photo and refused for its
+#: scale, with no word of raw.
+RAW_SUFFIXES = frozenset((".3fr", ".arw", ".cr2", ".cr3", ".crw", ".dcr", ".dng", ".erf", ".iiq", ".k25", ".kdc",
+                          ".mef", ".mos", ".mrw", ".nef", ".nrw", ".orf", ".pef", ".raf", ".raw", ".rw2", ".rwl",
+                          ".sr2", ".srf", ".srw", ".x3f"))
+#: ISO base-media brands of HEIF photos (a phone's default) and of Canon's CR3 raw files
+_HEIF_BRANDS = (b"heic", b"heix", b"heim", b"heis", b"hevc", b"hevx", b"mif1", b"msf1", b"avif")
+
+
+def _unread_kind(path: Path, head: bytes) -> str | None:
+    """The one-line error for a photo in a format this toolkit does not read but can name
+    (camera raw, HEIF), else None."""
+    raw = (path.suffix.lower() in RAW_SUFFIXES
+           or (head[:4] == b"II*\x00" and head[8:10] == b"CR")  # Canon CR2: a TIFF marked at byte 8
+           or head[:4] in (b"IIRO", b"IIRS", b"MMOR", b"IIU\x00")  # Olympus ORF, Panasonic RW2
+           or head.startswith(b"FUJIFILMCCD-RAW") or (head[4:8] == b"ftyp" and head[8:12] == b"crx "))
+    if raw:
+        return (f"photo {path} is a camera raw file, which is not read (its embedded preview is not the photo): "
+                "export it from the raw converter as a 16-bit TIFF, PNG or JPEG")
+    if head[4:8] == b"ftyp" and head[8:12] in _HEIF_BRANDS:
+        return (f"photo {path} is a HEIF/HEIC file (a phone's default format), which is not read: export it as "
+                "JPEG or PNG (or set the camera to save JPEG)")
+    return None
+
+
 def image_size(data: bytes) -> tuple[int, int] | None:
     """Width and height in pixels read from an image file's header, without decoding it.
 
@@ -224,6 +250,9 @@ def read_image(path: str | os.PathLike, mirror: bool = False) -> np.ndarray:
         raise ImagingError(f"cannot read photo {p}: {exc.strerror or exc}") from None
     if not data:
         raise ImagingError(f"photo file is empty: {p}")
+    unread = _unread_kind(p, data[:16])
+    if unread:
+        raise ImagingError(unread)
     if not _looks_like_image(data[:16]):
         raise ImagingError(f"not an image file (unknown format): {p}; give a PNG, JPEG or TIFF photo")
     size = image_size(data)

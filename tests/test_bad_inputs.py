@@ -15,6 +15,7 @@ import struct
 import zlib
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -221,6 +222,21 @@ def _detect_misspelt(given):
     return build
 
 
+def _detect_file(name, content=None):
+    """`rodshear detect` of a file holding ``content`` (default: a small TIFF photo, as the
+    preview a TIFF-based raw file carries first)."""
+    def build(tmp):
+        path = tmp / name
+        if content is None:
+            cv2.imwrite(str(tmp / "preview.tif"), np.full((120, 160, 3), 90, np.uint8))
+            (tmp / "preview.tif").rename(path)
+        else:
+            path.write_bytes(content)
+        out = tmp / "p.csv"
+        return ["detect", str(path), "-o", str(out)], [out]
+    return build
+
+
 def _track_input(kind):
     def build(tmp):
         before = _photo(tmp / "before.png")
@@ -327,6 +343,13 @@ CASES = {
                         "(did you mean IMG_0001.JPG?)"),
     "detect_name_case": (_detect_misspelt("img_0001.jpg"), "(there is IMG_0001.JPG: file names are case-sensitive"),
     "detect_name_missing": (_detect_misspelt("photo.png"), "photo.png (check the path)"),
+    # formats that are not read but are named, with what to do
+    "photo_raw_nef": (_detect_file("DSC_0001.NEF"), "DSC_0001.NEF is a camera raw file, which is not read"),
+    "photo_raw_cr2_renamed": (_detect_file("IMG_0001.tif", b"II*\x00\x10\x00\x00\x00CR\x02\x00" + bytes(64)),
+                              "is a camera raw file, which is not read (its embedded preview is not the photo): export "
+                              "it from the raw converter as a 16-bit TIFF, PNG or JPEG"),
+    "photo_heic": (_detect_file("IMG_1234.jpg", b"\x00\x00\x00\x18ftypheic\x00\x00\x00\x00mif1heic" + bytes(64)),
+                   "IMG_1234.jpg is a HEIF/HEIC file (a phone's default format), which is not read: export it as JPEG"),
     "detect_name_suffix": (_detect_misspelt("IMG_0001.png"), "IMG_0001.png (there is IMG_0001.JPG)"),
     # the apparatus record, refused before the model runs (it was read only for the figures)
     "record_semicolons": (_run_case_record(b"x_m;y_m;shear_force_N_per_m\n0,001;0;12,5\n"),
