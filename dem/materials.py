@@ -89,6 +89,7 @@ __all__ = [
     "CGS_DAMPING_TO_SI",
     "CGS_DENSITY_TO_SI",
     "CGS_STIFFNESS_TO_SI",
+    "DERIVED_PRESET_NAME",
     "MaterialPreset",
     "NETWORK_FACTOR_NORMAL",
     "NETWORK_FACTOR_TANGENTIAL",
@@ -106,6 +107,7 @@ __all__ = [
     "critical_step_1dof",
     "cundall_dt",
     "damping_ratio",
+    "derived_preset",
     "disc_inertia",
     "disc_mass",
     "effective_mass",
@@ -590,6 +592,65 @@ PAPER_PRESET = MaterialPreset(
 )
 
 _PRESETS = {PAPER_PRESET.name: PAPER_PRESET}
+
+#: Name of the preset derived for the rods at hand (:func:`derived_preset`).
+DERIVED_PRESET_NAME = "derived"
+
+
+def derived_preset(diameters, *, surcharge_Pa: float = PAPER_SURCHARGE, density: float = ALUMINIUM_DENSITY,
+                   young: float = ALUMINIUM_YOUNG, poisson: float = ALUMINIUM_NU,
+                   ks_kn_ratio: float = PAPER_KS_KN_RATIO, phi_mu_deg: float = PAPER_PHI_MU_DEG,
+                   phi_uw_deg: float = PAPER_PHI_UW_DEG) -> MaterialPreset:
+    """The paper's derivations applied to other rods: a preset for rods that are not the
+    paper's 0.5 / 0.9 cm aluminium ones.
+
+    As the paper did for its rods: the reference diameter D is the largest; ``k_n`` is
+    Roark's line contact of two such cylinders (:func:`kn_two_cylinders`; disc-box and
+    disc-plate contacts: :func:`kn_cylinder_plate`) under the representative line load
+    ``q = surcharge x D`` (``k_n`` depends on q only logarithmically); ``k_s`` is
+    ``ks_kn_ratio`` of it (:func:`ks_ratio`); both dashpots are critical,
+    ``2 sqrt(m k)``, for one disc of diameter D (:func:`critical_damping`). For the paper's
+    rods and surcharge this gives k_n 8.0e9 Pa and eta_n 7.4e4 Pa s against Table 1's 9.0e9
+    and 7.9e4 (the paper's q is not printed).
+
+    Parameters
+    ----------
+    diameters : sequence of float
+        Rod diameters (m).
+    surcharge_Pa : float
+        Surcharge (Pa), > 0: sets the representative line load.
+    density, young, poisson : float
+        Rod density (kg/m^3), Young's modulus (Pa), Poisson's ratio.
+    ks_kn_ratio : float
+        k_s / k_n (the paper's Table 1: 1/30).
+    phi_mu_deg, phi_uw_deg : float
+        Interparticle (also rod-plate) and rod-box friction angles (degrees).
+    """
+    d = tuple(sorted(_check_positive("rod diameter", x, "m") for x in diameters))
+    if not d:
+        raise DEMError("the derived preset needs the rods' diameters")
+    surcharge_Pa = float(surcharge_Pa)
+    if not (math.isfinite(surcharge_Pa) and surcharge_Pa > 0.0):
+        raise DEMError(f"the derived preset takes its representative line load from the surcharge, got "
+                       f"{surcharge_Pa!r} Pa; give a surcharge > 0 or use the paper's preset")
+    ref = d[-1]
+    q = surcharge_Pa * ref
+    m = float(disc_mass(0.5 * ref, density))
+
+    def params(kn: float, phi: float) -> ContactParams:
+        ks = ks_ratio(kn, ks_kn_ratio)
+        return ContactParams.from_angle(kn, ks, critical_damping(m, kn), critical_damping(m, ks), phi)
+
+    kn_pair = kn_two_cylinders(young, poisson, ref, q)
+    kn_wall = kn_cylinder_plate(young, poisson, ref, q)
+    return MaterialPreset(
+        name=DERIVED_PRESET_NAME, density=float(density), diameters=d, reference_diameter=ref,
+        disc_disc=params(kn_pair, phi_mu_deg), disc_box=params(kn_wall, phi_uw_deg),
+        disc_plate=params(kn_wall, phi_mu_deg), young=float(young), poisson=float(poisson),
+        notes=(f"derived (dem.materials.derived_preset): D {ref * 100:.3g} cm, q = surcharge x D = {q:.4g} N/m, "
+               f"E {young:.4g} Pa, nu {poisson:.3g}, k_s/k_n {ks_kn_ratio:.4g}, dashpots critical for one "
+               f"{ref * 100:.3g} cm disc of {density:.4g} kg/m^3"),
+    )
 
 
 def _with_mu(params: ContactParams, phi_deg: float) -> ContactParams:

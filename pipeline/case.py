@@ -82,7 +82,15 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "wall_thickness_m": _f(0.01, "thickness of the box walls in the model [m]", lo=0.0, hi=1.0, lo_open=True),
     },
     "material": {
-        "preset": Field("yamamoto_matsuoka", "str", "contact constants preset (dem.materials)", choices=("yamamoto_matsuoka",)),
+        "preset": Field("yamamoto_matsuoka", "str", "contact constants: the paper's Table 1 (for 0.5 / 0.9 cm aluminium "
+                        "rods), or \"derived\" for other rods: the paper's derivations for the largest of "
+                        "imaging.diameters_cm, the surcharge and the elastic keys below (dem.materials.derived_preset)",
+                        choices=("yamamoto_matsuoka", "derived")),
+        "young_modulus_Pa": _f(70.0e9, "rods' Young's modulus [Pa] (aluminium; the derived preset's k_n)", lo=1e6, hi=1e13),
+        "poisson_ratio": _f(0.33, "rods' Poisson's ratio (aluminium; the derived preset's k_n)", lo=0.0, hi=0.5,
+                            lo_open=True),
+        "ks_kn_ratio": _f(1.0 / 30.0, "k_s / k_n of the derived preset (the paper's Table 1: 1/30)", lo=0.0, hi=10.0,
+                          lo_open=True),
         "phi_mu_deg": Field(16.0, "float_or_floats", "interparticle friction angle [deg]; a list runs each (e.g. [16, 8])", lo=0.0, hi=89.0),
         "phi_uw_deg": _f(16.0, "rod-box friction angle [deg] (aluminium lining; the paper does not print its value)", lo=0.0, hi=89.0),
         "phi_plate_deg": _f(16.0, "rod-plate friction angle [deg]", lo=0.0, hi=89.0),

@@ -37,6 +37,9 @@ SETTLE_CHECKPOINT = "checkpoint.npz"
 MIN_SPAN_OF_WIDTH = 0.8
 #: Room above the specimen in the upper half when its height is not given, m.
 UPPER_MARGIN_M = 0.02
+#: Share by which the largest rods may differ from the paper's 0.9 cm before its preset is
+#: warned about (:func:`preset_note`): 0.75-1.1 cm rods pass.
+PRESET_DIAMETER_TOLERANCE = 0.2
 
 
 def read_particle_table(path) -> dict[str, np.ndarray]:
@@ -96,7 +99,16 @@ def contact_law(cfg: dict, phi_mu_deg: float | None = None) -> ContactLaw:
     phi = m["phi_mu_deg"] if phi_mu_deg is None else phi_mu_deg
     if isinstance(phi, list):
         phi = phi[0]
-    pre = materials.preset(m["preset"], phi_mu_deg=phi, phi_uw_deg=m["phi_uw_deg"])
+    if m["preset"] == materials.DERIVED_PRESET_NAME:
+        try:
+            pre = materials.derived_preset(np.asarray(cfg["imaging"]["diameters_cm"], float) / 100.0,
+                                           surcharge_Pa=cfg["test"]["surcharge_Pa"], density=m["density_kg_m3"],
+                                           young=m["young_modulus_Pa"], poisson=m["poisson_ratio"],
+                                           ks_kn_ratio=m["ks_kn_ratio"], phi_mu_deg=phi, phi_uw_deg=m["phi_uw_deg"])
+        except DEMError as exc:
+            raise ConfigError(f"material.preset = \"derived\": {exc}") from None
+    else:
+        pre = materials.preset(m["preset"], phi_mu_deg=phi, phi_uw_deg=m["phi_uw_deg"])
     law = pre.contact_law()
     law.disc_plate = replace(law.disc_plate, mu=math.tan(math.radians(m["phi_plate_deg"])))
     return law
@@ -135,21 +147,36 @@ def _provenance(stage: str, cfg: dict, completed: bool, **extra) -> dict:
             "versions": versions(), "git_revision": git_revision(), **extra}
 
 
+def preset_note(cfg: dict) -> str | None:
+    """A warning when the paper's preset is used for rods far from its 0.9 cm reference (its
+    dashpots are critical for one 0.9 cm disc), else None."""
+    if cfg["material"]["preset"] != materials.PAPER_PRESET.name:
+        return None
+    d = max(cfg["imaging"]["diameters_cm"]) / 100.0
+    ref = materials.PAPER_PRESET.reference_diameter
+    if abs(d / ref - 1.0) <= PRESET_DIAMETER_TOLERANCE:
+        return None
+    return (f"material.preset = {materials.PAPER_PRESET.name} is the paper's Table 1 for 0.5 / 0.9 cm rods; the largest "
+            f"rods here are {d * 100:.3g} cm, on which its dashpots are {ref / d:.2g} times critical (its springs "
+            "hardly depend on the size): set material.preset = \"derived\" to derive the constants for these rods")
+
+
 def run_settle(particles_csv, out_dir, cfg: dict, progress=None, check_span: bool = True) -> dict:
     """Settle the rods of a particle table; write ``state.npz``, ``settle_report.json``, ``run.json``.
 
     Returns the settling report. On failure to reach equilibrium the last state is saved
     as ``unsettled_state.npz`` and the error is re-raised. ``check_span``: warn when the
-    rods span too little of the box (:func:`span_warning`); a caller that settles one table
-    several times checks it once itself.
+    rods span too little of the box (:func:`span_warning`) and when the preset does not fit
+    the rods (:func:`preset_note`); a caller that settles one table several times checks
+    them once itself.
     """
     out = output_folder(out_dir)
     t0 = time.perf_counter()
     cfg = resolve_threads(cfg)
     table = read_particle_table(particles_csv)
-    narrow = span_warning(table, cfg["apparatus"]["width_m"]) if check_span else None
-    if narrow:
-        log.warning("%s", narrow)
+    for note in (span_warning(table, cfg["apparatus"]["width_m"]), preset_note(cfg)) if check_span else ():
+        if note:
+            log.warning("%s", note)
     r = model_radii(table, cfg)
     xy = np.column_stack([table["x_m"], table["y_m"]])
     app = apparatus(cfg, specimen_top_m=float(np.max(xy[:, 1] + r)))

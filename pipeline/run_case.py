@@ -146,13 +146,14 @@ def run_case(case_dir, out_dir, overrides=None, force: bool = False, vector: boo
     during = sorted(cfg["photos"]["during"], key=lambda p: p["x_m"])
     check_photo_sizes(photo_before, [case / p["file"] for p in during])
     from pipeline.figures import load_apparatus_record, record_ratio_note
+    from pipeline.model_stages import preset_note
 
     # read by the figures at the end: refused now, not then
     record = load_apparatus_record(case / "apparatus.csv", cfg["apparatus"]["width_m"])
-    note = record_ratio_note(record, cfg["test"]["surcharge_Pa"], cfg["apparatus"]["width_m"])
-    if note:
+    notes = [n for n in (record_ratio_note(record, cfg["test"]["surcharge_Pa"], cfg["apparatus"]["width_m"]),
+                         preset_note(cfg)) if n]
+    for note in notes:
         log.warning("%s", note)
-    notes = [note] if note else []
     # the folder is made only once every input has passed its checks; held, so that a second
     # run into it is refused instead of deleting this one's temporaries
     with hold_folder(out):

@@ -155,3 +155,22 @@ def test_one_number_for_a_list_is_the_list_of_one():
     assert cfg["imaging"]["distortion"] == [-0.02] and cfg["imaging"]["diameters_cm"] == [0.5]
     with pytest.raises(ConfigError, match="imaging.roi_px must be a list of numbers in brackets"):
         load_config(None, ["imaging.roi_px=5"])  # takes 4
+
+
+def test_the_papers_preset_on_other_rods_is_warned_about_and_the_derived_one_used_on_request():
+    from dem import materials
+    from pipeline.model_stages import contact_law, preset_note
+
+    assert preset_note(load_config()) is None                                   # the paper's rods
+    assert preset_note(load_config(None, ["imaging.diameters_cm=[0.8, 1.0]"])) is None   # within 20 %
+    note = preset_note(load_config(None, ["imaging.diameters_cm=[0.3, 0.5]"]))
+    assert "the largest rods here are 0.5 cm, on which its dashpots are 1.8 times critical" in note
+    assert 'set material.preset = "derived"' in note
+    cfg = load_config(None, ["imaging.diameters_cm=[0.3, 0.5]", "material.preset=derived",
+                             "material.young_modulus_Pa=69e9", "test.surcharge_Pa=30000"])
+    assert preset_note(cfg) is None
+    law = contact_law(cfg, 12.0)
+    pre = materials.derived_preset([0.003, 0.005], surcharge_Pa=30000.0, young=69e9, phi_mu_deg=12.0,
+                                   phi_uw_deg=cfg["material"]["phi_uw_deg"])
+    assert law.disc_disc == pre.disc_disc and law.disc_box == pre.disc_box
+    assert law.disc_plate.kn == pre.disc_plate.kn and law.disc_plate.eta_n == pre.disc_plate.eta_n

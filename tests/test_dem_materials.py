@@ -347,3 +347,31 @@ def test_preset_names_and_friction_overrides():
     assert mat.PAPER_PRESET.phi_mu_deg == pytest.approx(16.0)  # the preset itself unchanged
     with pytest.raises(DEMError, match="did you mean 'yamamoto_matsuoka'"):
         mat.preset("yamamoto_matsuka")
+
+
+def test_the_derived_preset_applies_the_papers_derivations_to_other_rods():
+    """For rods other than the paper's: Roark's k_n under q = surcharge x D, the paper's
+    k_s / k_n, and dashpots critical for one disc of the largest diameter, as the paper's
+    table is for its 0.9 cm disc."""
+    paper = mat.derived_preset([0.005, 0.009], surcharge_Pa=mat.PAPER_SURCHARGE)
+    small = mat.derived_preset([0.003, 0.005], surcharge_Pa=mat.PAPER_SURCHARGE)
+    # the paper's rods: within the range of Table 1 the Roark test above accepts, dashpots within 7 %
+    assert 0.75 * KN < paper.disc_disc.kn < 1.1 * KN
+    assert paper.disc_disc.eta_n == pytest.approx(7.9e4, rel=0.07)
+    assert paper.disc_disc.ks / paper.disc_disc.kn == pytest.approx(1 / 30, rel=1e-12)
+    for pre, d in ((paper, 0.009), (small, 0.005)):
+        m = math.pi * 2700.0 * d * d / 4          # one disc of the largest diameter, per metre
+        for law in (pre.disc_disc, pre.disc_box, pre.disc_plate):
+            assert law.eta_n == pytest.approx(2 * math.sqrt(m * law.kn), rel=1e-12)   # critical
+            assert law.eta_s == pytest.approx(2 * math.sqrt(m * law.ks), rel=1e-12)
+        assert pre.disc_box.kn < pre.disc_disc.kn      # a cylinder on a plate is softer than on a cylinder
+    # k_n depends on q / D only, and q = surcharge x D: the same springs for every size
+    assert small.disc_disc.kn == pytest.approx(paper.disc_disc.kn, rel=1e-12)
+    assert small.reference_diameter == 0.005 and small.diameters == (0.003, 0.005)
+    # the paper's dashpots on 0.5 cm rods are 1.8 times critical; the derived ones, critical: the
+    # step is no longer limited by an overdamped dashpot (3 / 5 mm rods: 1.9 times longer)
+    dt_paper, _ = mat.stable_time_step(mat.PAPER_PRESET, [0.0015, 0.0025])
+    dt_small, _ = mat.stable_time_step(small, [0.0015, 0.0025])
+    assert dt_small > 1.5 * dt_paper
+    with pytest.raises(DEMError, match="representative line load from the surcharge"):
+        mat.derived_preset([0.005], surcharge_Pa=0.0)

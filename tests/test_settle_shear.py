@@ -425,6 +425,8 @@ def _table(path, xy, r, cls=None):
         ("ok", ["--set", "material.phi_mu=8"], "did you mean 'material.phi_mu_deg'"),
         ("ok", ["--set", "test.surcharge_Pa=-5"], "out of range"),
         ("ok", ["--set", "test.dt_s=1e-6"], "stable"),
+        ("ok", ["--set", "material.preset=derived", "--set", "test.surcharge_Pa=0"],
+         'material.preset = "derived": the derived preset takes its representative line load from the surcharge'),
     ],
 )
 def test_settle_bad_input(tmp_path, capsys, setup, args, fragment):
