@@ -39,7 +39,8 @@ def run(args) -> int:
 
     summary = run_case(case, out, overrides=args.set, force=args.force, vector=args.vector, progress_factory=bars)
     for st in summary["stages"]:
-        print(f"  {st['name']:<14} {st['status']:<8} {st['wall_time_s']:7.1f} s  -> {st['folder']}")
+        why = f" ({st['reason']})" if st.get("reason") else ""
+        print(f"  {st['name']:<14} {st['status']:<8} {st['wall_time_s']:7.1f} s  -> {st['folder']}{why}")
     for line in results_lines(summary):
         print(line)
     if args.vtk:

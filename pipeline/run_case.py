@@ -247,7 +247,8 @@ def _run_chain(case: Path, cfg: dict, out: Path, photo_before: Path, during: lis
                             do_figures, force, outputs=["../report.html"]))
     summary = {
         "case": str(case), "out": str(out), "wall_time_s": time.perf_counter() - t0, "warnings": warnings,
-        "stages": [{"name": s.name, "status": s.status, "wall_time_s": s.wall_time_s, "folder": str(s.folder)}
+        "stages": [{"name": s.name, "status": s.status, "wall_time_s": s.wall_time_s, "folder": str(s.folder),
+                    "reason": s.reason}
                    for s in stages],
     }
     from pipeline.model_stages import _provenance

@@ -39,12 +39,20 @@ def file_digest(path: Path) -> str:
     return h.hexdigest()
 
 
-def stage_key(inputs: Iterable[Path], settings: dict) -> str:
-    """The key of a stage: its input files' contents, its settings and the toolkit's version."""
+def input_digests(inputs: Iterable[Path]) -> dict[str, str]:
+    """SHA-256 of each input file, keyed by its path."""
+    return {str(p): file_digest(Path(p)) for p in inputs}
+
+
+def stage_key(inputs: Iterable[Path], settings: dict, digests: dict[str, str] | None = None) -> str:
+    """The key of a stage: its input files' contents (``digests`` if already computed, from
+    :func:`input_digests`), its settings and the toolkit's version."""
+    inputs = [Path(p) for p in inputs]
+    digests = input_digests(inputs) if digests is None else digests
     h = hashlib.sha256()
-    for p in sorted(Path(p) for p in inputs):
+    for p in sorted(inputs):
         h.update(str(p.name).encode())
-        h.update(file_digest(p).encode())
+        h.update(digests[str(p)].encode())
     h.update(json.dumps(settings, sort_keys=True, default=str).encode())
     h.update(_version().encode())
     return h.hexdigest()
@@ -101,7 +109,8 @@ def write_json(path: Path, data: dict) -> None:
 
 @dataclass
 class StageResult:
-    """What happened to a stage: ``ran`` or ``skipped``, its folder, wall time and value."""
+    """What happened to a stage: ``ran`` or ``skipped``, its folder, wall time and value;
+    ``reason``: why a stage that had run before ran again (:func:`rerun_reason`), else ""."""
 
     name: str
     folder: Path
@@ -109,6 +118,63 @@ class StageResult:
     wall_time_s: float = 0.0
     value: object = None
     outputs: list = field(default_factory=list)
+    reason: str = ""
+
+
+def _flat(settings: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in settings.items():
+        if isinstance(v, dict) and v:
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+_ABSENT = object()  # a setting one of two records lacks
+
+
+def _shown(value) -> str:
+    if value is _ABSENT:
+        return "(none)"
+    text = json.dumps(value, default=str)
+    return text if len(text) <= 30 else text[:27] + "..."
+
+
+#: At most this many changed settings are named in a reason (then "and N more").
+REASON_MAX_KEYS = 3
+
+
+def rerun_reason(old: dict, digests: dict[str, str], settings: dict, missing: list[str], force: bool) -> str:
+    """Why a stage whose folder holds the record ``old`` (its ``stage.json``, {} if none) runs
+    again: the first that applies of --force, an interrupted run, another rodshear version,
+    changed input files (``digests``: :func:`input_digests`), changed settings (named,
+    old -> new), missing outputs; "" for a stage that never ran."""
+    if force:
+        return "--force"
+    if not old:
+        return ""
+    if not old.get("completed"):
+        return "the last run of it did not finish"
+    if "version" in old and old["version"] != _version():
+        return f"rodshear {old['version']} made it, this is {_version()}"
+    old_digests = old.get("input_digests")
+    if isinstance(old_digests, list):
+        # by content, not path: a moved or copied output folder changes every path
+        known = set(old_digests)
+        changed = sorted("/".join(Path(n).parts[-2:]) for n, d in digests.items() if d not in known)
+        if changed:
+            return "input changed: " + ", ".join(changed[:REASON_MAX_KEYS])
+    if isinstance(old.get("settings"), dict):
+        a, b = _flat(old["settings"]), _flat(json.loads(json.dumps(settings, default=str)))
+        keys = sorted(k for k in a.keys() | b.keys() if a.get(k, _ABSENT) != b.get(k, _ABSENT))
+        if keys:
+            parts = [f"{k} {_shown(a.get(k, _ABSENT))} -> {_shown(b.get(k, _ABSENT))}" for k in keys[:REASON_MAX_KEYS]]
+            more = f" and {len(keys) - REASON_MAX_KEYS} more" if len(keys) > REASON_MAX_KEYS else ""
+            return "settings changed: " + ", ".join(parts) + more
+    if missing:
+        return "output missing: " + ", ".join(missing[:REASON_MAX_KEYS])
+    return "its inputs changed" if isinstance(old_digests, list) else "its record is of an earlier rodshear"
 
 
 def run_stage(name: str, folder: Path, inputs: Iterable[Path], settings: dict, fn: Callable[[Path], object],
@@ -136,16 +202,22 @@ def run_stage(name: str, folder: Path, inputs: Iterable[Path], settings: dict, f
     folder = Path(folder)
     inputs = [Path(p) for p in inputs]
     outputs = list(outputs)
-    key = stage_key(inputs, settings)
+    digests = input_digests(inputs)
+    key = stage_key(inputs, settings, digests)
     record = folder / STAGE_FILE
-    if not force and record.is_file():
+    old = {}
+    if record.is_file():
         try:
             old = json.loads(record.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             old = {}
-        if old.get("key") == key and old.get("completed") and all((folder / o).exists() for o in outputs):
-            log.info("%s: up to date, skipped", name)
-            return StageResult(name, folder, "skipped", old.get("wall_time_s", 0.0), old.get("value"), outputs)
+    missing = [o for o in outputs if not (folder / o).exists()]
+    if not force and old.get("key") == key and old.get("completed") and not missing:
+        log.info("%s: up to date, skipped", name)
+        return StageResult(name, folder, "skipped", old.get("wall_time_s", 0.0), old.get("value"), outputs)
+    reason = rerun_reason(old, digests, settings, missing, force)
+    if reason:
+        log.info("%s: runs again (%s)", name, reason)
     folder.mkdir(parents=True, exist_ok=True)
     from dem.io import remove_temporaries
 
@@ -160,5 +232,6 @@ def run_stage(name: str, folder: Path, inputs: Iterable[Path], settings: dict, f
     except (TypeError, ValueError):
         stored = None
     write_json(record, {"stage": name, "key": key, "completed": True, "wall_time_s": wall, "value": stored,
-                         "inputs": [str(p) for p in inputs], "settings": settings})
-    return StageResult(name, folder, "ran", wall, value, outputs)
+                         "inputs": [str(p) for p in inputs], "input_digests": sorted(digests.values()), "settings": settings,
+                         "version": _version()})
+    return StageResult(name, folder, "ran", wall, value, outputs, reason)

@@ -279,7 +279,7 @@ def _failed(error: str, stage: str) -> dict:
 
 
 def _stage_info(st) -> dict:
-    return {"name": st.name, "status": st.status, "wall_time_s": float(st.wall_time_s)}
+    return {"name": st.name, "status": st.status, "wall_time_s": float(st.wall_time_s), "reason": st.reason}
 
 
 def task_detect(case_dir: str, cfg: dict, folder: str) -> dict:

@@ -179,6 +179,8 @@ def test_photos_beyond_the_test_are_tracked_not_compared(ran, case, tmp_path):
     # settling reads no key of the test but its surcharge and time step: it stands
     assert status["detect"] == status["settle_phi16"] == status["track"] == "skipped"
     assert status["shear_phi16"] == "ran"
+    reason = {s["name"]: s["reason"] for s in run["stages"]}["shear_phi16"]
+    assert reason == "settings changed: test.snapshots_m [0.002, 0.004] -> [0.002], test.x_max_m 0.004 -> 0.003"
     assert any("x040.jpg (0.4 cm)" in w and "not compared" in w for w in run["warnings"])
     metrics = _csv(out / "compare" / "metrics.csv")
     assert set(np.round(metrics["x_m"], 6)) == {0.002}

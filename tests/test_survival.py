@@ -46,8 +46,8 @@ ROOT = Path(__file__).resolve().parents[1]
 X_MAX = 0.003          # 60 records of 5e-5 m: checkpoints after records 20 and 40
 RECORD_EVERY = 5e-5
 RUN_ARGS = ["--quiet", "--set", "test.rate_m_per_s=0.04"]
-#: Keys of run records that hold wall-clock times or what a re-run skipped.
-VOLATILE_KEYS = {"wall_time_s", "started", "seconds", "wall_s", "status"}
+#: Keys of run records that hold wall-clock times or what a re-run skipped or redid and why.
+VOLATILE_KEYS = {"wall_time_s", "started", "seconds", "wall_s", "status", "reason"}
 #: Files that embed the time they were written.
 DATED_FILES = {"report.html"}
 HAVE_PROC = Path("/proc/self/stat").is_file()
@@ -144,7 +144,8 @@ def _assert_same_outputs(ref: Path, other: Path) -> int:
         if rel.suffix == ".json":
             ja, jb = _clean(json.loads(a), ref), _clean(json.loads(b), other)
             if rel.parts[0] == "figures":  # its key hashes summary.json, which holds the shear's wall time
-                ja.pop("key"), jb.pop("key")
+                for j in (ja, jb):
+                    j.pop("key"), j.pop("input_digests", None)
             assert ja == jb, rel
         else:
             assert a == b, f"{rel} differs"
