@@ -76,6 +76,10 @@ RECORD_COLUMNS = (
     "w_external", "d_viscous", "d_friction", "energy_error", "ratio_true_instant", "force_upper_instant_N_per_m",
 )
 STATE_FORMAT_TAG = "rodshear-shear-checkpoint-1"
+#: The state after the last record of a finished test, kept so that a longer test of the
+#: same settings goes on from it (EXTENSION in :class:`ShearTest`).
+EXTEND_FILE = "extend.npz"
+EXTEND_TAG = "rodshear-shear-extend-1"
 
 
 def reaches(x_m: float, x_max_m: float) -> bool:
@@ -363,6 +367,17 @@ class ShearTest:
         The configuration to record in ``run.json``.
     checkpoint_every : int
         Records between checkpoints.
+
+    Notes
+    -----
+    EXTENSION. A finished test whose last record falls on a checkpoint boundary (1 cm at the
+    defaults) keeps its state there in ``extend.npz``. A longer test of otherwise the same
+    settings run into the same folder with ``resume`` goes on from it instead of starting
+    again, and gives the record, snapshots and final state of the longer test run from the
+    start, bit for bit: that test checkpoints at the same record and restarts from the same
+    state. A snapshot the longer test wants at or before the shorter one's end must be among
+    the shorter one's snapshots (A, B, C and its ``snapshots_at``), or the test starts from
+    the beginning (said in the log).
     """
 
     def __init__(self, state: State, app: Apparatus, law: ContactLaw, out_dir, *, rate: float = 0.01,
@@ -403,7 +418,12 @@ class ShearTest:
         self.k = 0
         if not resume:
             dem_io.remove_checkpoints(self.out / CHECKPOINT_FILE)
+        self.extended = None
         loaded = self._usable_checkpoint() if resume else None
+        if loaded is not None:
+            self.extended = loaded.metadata.get("extended")
+        elif resume:
+            loaded = self._extension()
         if loaded is not None:
             meta = loaded.metadata
             self.rows = [list(r) for r in meta["rows"]]
@@ -446,10 +466,82 @@ class ShearTest:
                 raise DEMError(f"{self.out / CHECKPOINT_FILE} belongs to a run with other settings; delete it or "
                                "run without --resume")
             k = int(meta["k"])
-            missing = [j for j in range(k + 1) if not (self.out / "frames" / f"frame{j:05d}.npz").is_file()]
+            ext = meta.get("extended")  # a longer test gone on from a finished one: its seeded frames
+            need = [j for j in range(k + 1) if ext is None or j > ext["k"] or j in ext["seeded"]]
+            missing = [j for j in need if not (self.out / "frames" / f"frame{j:05d}.npz").is_file()]
             return f"the frames it needs are gone (frame {missing[0]})" if missing else None
 
         return dem_io.load_checkpoint(self.out / CHECKPOINT_FILE, accept, what="the test")
+
+    def _extend_key(self) -> dict:
+        """The settings a finished test must share to be gone on from: all but ``x_max``."""
+        key = self._config_key()
+        del key["x_max"]
+        return key
+
+    def _extension(self):
+        """The finished test this one goes on from (EXTENSION), as a loaded checkpoint with
+        its frames seeded, or None (then the test starts from the beginning).
+
+        A test of the same settings that ended at record k <= this one's last, on a
+        checkpoint boundary, saved its state there (:data:`EXTEND_FILE`): the uninterrupted
+        longer test restarts from a checkpoint of that very state, so the records agree bit
+        for bit. The frames of records up to k that the snapshots may need are the finished
+        test's snapshots: A, its peak B (the peak of the longer test lies there or after k),
+        its end, and the record nearest each requested x up to k.
+        """
+        path = self.out / EXTEND_FILE
+        if not path.is_file():
+            return None
+        try:
+            loaded = dem_io.read_state_file(path)
+        except DEMError as exc:
+            log.warning("refused %s: %s; the test starts from the beginning", path, exc)
+            return None
+        meta = loaded.metadata
+        if meta.get("tag") != EXTEND_TAG or meta.get("extend") != self._extend_key():
+            log.info("%s is of a test with other settings; the test starts from the beginning", path)
+            return None
+        k = int(meta["k"])
+        if k > self.n_records:
+            log.info("the finished test in %s is longer than this one; the test starts from the beginning", self.out)
+            return None
+        x = np.array([r[1] for r in meta["rows"]])
+        need = {0, k} | {int(np.argmin(np.abs(x - xs))) for xs in self.snapshots_at}
+        need = {j for j in need if j <= k}
+        frames = {}
+        for snap in sorted((self.out / "snapshots").glob("*.npz")):
+            try:
+                with np.load(snap, allow_pickle=False) as data:
+                    arrays = dict(data)
+            except (OSError, ValueError):
+                continue
+            j = int(arrays.pop("record_index", -1))
+            arrays.pop("x_m", None)
+            if 0 <= j <= k and (j in need or snap.stem == "B"):
+                frames[j] = arrays
+        missing = sorted(need - set(frames))
+        if missing:
+            log.info("the finished test in %s lacks the snapshot of record %d; the test starts from the beginning",
+                     self.out, missing[0])
+            return None
+        for j, arrays in frames.items():
+            _atomic_savez(self.out / "frames" / f"frame{j:05d}.npz", arrays)
+        meta["extended"] = {"k": k, "seeded": sorted(frames)}
+        self.extended = meta["extended"]
+        log.info("going on from the finished test at record %d (x = %.4g m)", k, x[-1])
+        return loaded
+
+    def _save_extension_point(self, wall: float) -> None:
+        """Keep the state after the last record for a longer test (:meth:`_extension`), where
+        the test ends on a checkpoint boundary; elsewhere a longer test starts afresh."""
+        path = self.out / EXTEND_FILE
+        if self.n_records % self.checkpoint_every != 0:
+            path.unlink(missing_ok=True)
+            return
+        meta = {"tag": EXTEND_TAG, "extend": self._extend_key(), "rows": self.rows, "k": self.k, "ref": self.ref,
+                "wall_s": wall}
+        dem_io.save_state(path, self.sim.state, law=self.law, metadata=meta)
 
     def _config_key(self) -> dict:
         return {"rate": self.rate, "x_max": self.x_max, "record_every": self.record_every, "ramp": self.ramp,
@@ -501,7 +593,7 @@ class ShearTest:
         """Save the state and the record; continue from the saved state (see notes)."""
         state = self.sim.state
         meta = {"tag": STATE_FORMAT_TAG, "config": self._config_key(), "rows": self.rows, "k": self.k,
-                "ref": self.ref, "wall_s": wall}
+                "ref": self.ref, "wall_s": wall, "extended": self.extended}
         ck = dem_io.save_checkpoint(self.out / CHECKPOINT_FILE, state, law=self.law, metadata=meta)
         # The uninterrupted run restarts from the checkpointed state exactly as a resumed one
         # does, so both rebuild their neighbour lists at the same step and sum forces in the
@@ -517,6 +609,8 @@ class ShearTest:
         resume : bool
             Continue from ``out_dir/checkpoint.npz`` when it exists; a damaged one is
             refused (logged) and the previous checkpoint, or else the start, is used.
+            Without a checkpoint, a finished test of the same settings but a shorter (or
+            the same) ``x_max`` in ``out_dir`` is gone on from (EXTENSION, class docstring).
         progress : callable, optional
             ``progress(x_m, x_max)`` where the run starts (0, or the resumed record), then after
             every record.
@@ -582,10 +676,12 @@ class ShearTest:
         dem_io.save_state(self.out / "final_state.npz", final, law=self.law)
         dem_io.write_text(self.out / "summary.json", json.dumps(summary, indent=2, sort_keys=True))
         self._write_run_json(completed=True, wall=wall, summary=summary)
+        self._save_extension_point(wall)
         # checkpoints first: a run killed here restarts from the start, not from a
         # checkpoint whose frames are gone
         dem_io.remove_checkpoints(self.out / CHECKPOINT_FILE)
         shutil.rmtree(self.out / "frames", ignore_errors=True)
+        shutil.rmtree(self.out / VTK_FOLDER, ignore_errors=True)  # of an earlier test's snapshots (write_vtk)
         return ShearResult(rec, summary, snaps, final)
 
     def _snapshots(self, rec: dict) -> dict:

@@ -432,9 +432,11 @@ def _drop_foreign_checkpoints(folder: Path, inputs: list, settings: dict, force:
     interrupted stage had the key the stage has now. A changed input or setting, or
     ``force``, starts the test afresh instead of resuming another run's checkpoint."""
     from dem import io as dem_io
-    from dem.shear import CHECKPOINT_FILE
+    from dem.shear import CHECKPOINT_FILE, EXTEND_FILE
     from pipeline.stages import STAGE_FILE, stage_key
 
+    if force:  # --force: no going on from the finished test either (ShearTest's EXTENSION)
+        (folder / EXTEND_FILE).unlink(missing_ok=True)
     ck = folder / CHECKPOINT_FILE
     if not (ck.exists() or dem_io.previous_checkpoint(ck).exists()):
         return

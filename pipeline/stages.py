@@ -137,6 +137,8 @@ _ABSENT = object()  # a setting one of two records lacks
 def _shown(value) -> str:
     if value is _ABSENT:
         return "(none)"
+    if isinstance(value, float):
+        return f"{value:.6g}"
     text = json.dumps(value, default=str)
     return text if len(text) <= 30 else text[:27] + "..."
 

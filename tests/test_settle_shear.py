@@ -26,6 +26,7 @@ from dem.shear import (
     corrected_ratio,
     dilatancy_rate,
     read_timeseries,
+    write_vtk,
 )
 from imaging.packing import bidisperse_packing
 from pipeline.cli import main
@@ -211,8 +212,6 @@ def test_the_shear_test_in_paraview_files(sheared, tmp_path):
 
     import meshio
 
-    from dem.shear import write_vtk
-
     res, src = sheared[16.0]
     folder = tmp_path / "shear"
     shutil.copytree(src, folder)
@@ -289,6 +288,42 @@ def test_interrupted_run_resumes_bit_for_bit(app, truth, tmp_path):
     assert run["completed"] is True
     for key in ("versions", "git_revision", "dt_s", "dt_choice", "config", "wall_time_s"):
         assert key in run
+
+
+def test_a_longer_test_goes_on_from_a_finished_one_bit_for_bit(app, truth, tmp_path, caplog):
+    """A test to 0.8 mm, then the same test to 1.2 mm in its folder: it goes on from record 16
+    and gives the files of the 1.2 mm test run from the start, byte for byte, with a snapshot
+    requested inside the first test (0.4 mm, one of its snapshots) and one after it."""
+    xy, r = truth
+    law = paper_law(16.0)
+    state = settle(xy, r, app, law, max_time_s=0.5).state
+    kw = dict(rate=0.02, record_every=5e-5, checkpoint_every=4)
+    fresh = ShearTest(state, app, law, tmp_path / "fresh", x_max=0.0012, snapshots_at=[0.0004, 0.001], **kw).run()
+    ShearTest(state, app, law, tmp_path / "ext", x_max=0.0008, snapshots_at=[0.0004], **kw).run()
+    assert (tmp_path / "ext" / "extend.npz").is_file()
+    write_vtk(tmp_path / "ext")  # of the 0.8 mm test: gone with it
+    seen = []
+    with caplog.at_level(logging.INFO, logger="dem.shear"):
+        ShearTest(state, app, law, tmp_path / "ext", x_max=0.0012, snapshots_at=[0.0004, 0.001], **kw).run(
+            resume=True, progress=lambda x, xm: seen.append(x))
+    assert "going on from the finished test at record 16" in caplog.text
+    assert seen[0] == pytest.approx(0.0008, rel=0.02) and len(seen) == 1 + 8   # records 17..24 only
+    for name in ["timeseries.csv", "final_state.npz"] + [f"snapshots/{n}.npz" for n in fresh.snapshots]:
+        assert (tmp_path / "ext" / name).read_bytes() == (tmp_path / "fresh" / name).read_bytes(), name
+    assert not (tmp_path / "ext" / "frames").exists() and not (tmp_path / "ext" / "vtk").exists()
+
+    # settings other than x_max, or a snapshot the first test did not take: from the start
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="dem.shear"):
+        ShearTest(state, app, law, tmp_path / "ext", x_max=0.0016, snapshots_at=[0.0002], **kw).run(resume=True)
+    assert "lacks the snapshot of record 4; the test starts from the beginning" in caplog.text
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="dem.shear"):
+        ShearTest(state, app, paper_law(8.0), tmp_path / "ext", x_max=0.002, snapshots_at=[], **kw).run(resume=True)
+    assert "is of a test with other settings; the test starts from the beginning" in caplog.text
+    # a test that does not end on a checkpoint keeps no state to go on from
+    ShearTest(state, app, law, tmp_path / "odd", x_max=0.0007, snapshots_at=[], **kw).run()
+    assert not (tmp_path / "odd" / "extend.npz").exists()
 
 
 def test_interrupted_settling_resumes_bit_for_bit(app, truth, tmp_path, caplog):

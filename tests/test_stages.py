@@ -57,9 +57,9 @@ def test_a_stage_that_runs_again_says_why(tmp_path):
     assert run(cfg).reason == ""                                      # never ran before
     cfg2 = {"test": {"x_max_m": 0.012, "rate_m_per_s": 0.01}, "run": {"seed": 0}}
     assert run(cfg2).reason == "settings changed: test.x_max_m 0.01 -> 0.012"
-    many = {"test": {"x_max_m": 1, "rate_m_per_s": 2}, "run": {"seed": 3}, "new": {"a": [1] * 40}}
+    many = {"test": {"x_max_m": 1, "rate_m_per_s": 2 / 3}, "run": {"seed": 3}, "new": {"a": [1] * 40}}
     assert run(many).reason == ("settings changed: new.a (none) -> [1, 1, 1, 1, 1, 1, 1, 1, 1,..., run.seed 0 -> 3, "
-                                "test.rate_m_per_s 0.01 -> 2 and 1 more")
+                                "test.rate_m_per_s 0.01 -> 0.666667 and 1 more")
     src.write_text("b")
     assert run(many).reason == f"input changed: {tmp_path.name}/particles.csv"
     assert run(many, force=True).reason == "--force"
