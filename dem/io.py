@@ -818,6 +818,15 @@ def load_checkpoint(path, accept=None, what: str = "the run") -> LoadedState | N
     return None
 
 
+def file_sha256(path) -> str:
+    """SHA-256 of a file's content."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
 def state_digest(state: State) -> str:
     """SHA-256 of a state's discs, contacts and bodies: tells whether a checkpoint was taken
     from this very specimen (a checkpoint of another one must not be resumed)."""

@@ -510,7 +510,10 @@ class ShearTest:
         need = {0, k} | {int(np.argmin(np.abs(x - xs))) for xs in self.snapshots_at}
         need = {j for j in need if j <= k}
         frames = {}
-        for snap in sorted((self.out / "snapshots").glob("*.npz")):
+        for name, digest in sorted(meta.get("snapshots", {}).items()):
+            snap = self.out / "snapshots" / name
+            if not snap.is_file() or dem_io.file_sha256(snap) != digest:
+                continue
             try:
                 with np.load(snap, allow_pickle=False) as data:
                     arrays = dict(data)
@@ -528,19 +531,23 @@ class ShearTest:
         for j, arrays in frames.items():
             _atomic_savez(self.out / "frames" / f"frame{j:05d}.npz", arrays)
         meta["extended"] = {"k": k, "seeded": sorted(frames)}
+        meta["wall_s"] = 0.0  # this run's time from here: the finished test's is its own
         self.extended = meta["extended"]
         log.info("going on from the finished test at record %d (x = %.4g m)", k, x[-1])
         return loaded
 
-    def _save_extension_point(self, wall: float) -> None:
+    def _save_extension_point(self) -> None:
         """Keep the state after the last record for a longer test (:meth:`_extension`), where
         the test ends on a checkpoint boundary; elsewhere a longer test starts afresh."""
         path = self.out / EXTEND_FILE
         if self.n_records % self.checkpoint_every != 0:
             path.unlink(missing_ok=True)
             return
+        # no wall time: the same test gives the same bytes; the snapshots' digests, so that only
+        # the very files this test wrote are taken for its frames
+        snaps = {p.name: dem_io.file_sha256(p) for p in sorted((self.out / "snapshots").glob("*.npz"))}
         meta = {"tag": EXTEND_TAG, "extend": self._extend_key(), "rows": self.rows, "k": self.k, "ref": self.ref,
-                "wall_s": wall}
+                "snapshots": snaps}
         dem_io.save_state(path, self.sim.state, law=self.law, metadata=meta)
 
     def _config_key(self) -> dict:
@@ -676,7 +683,7 @@ class ShearTest:
         dem_io.save_state(self.out / "final_state.npz", final, law=self.law)
         dem_io.write_text(self.out / "summary.json", json.dumps(summary, indent=2, sort_keys=True))
         self._write_run_json(completed=True, wall=wall, summary=summary)
-        self._save_extension_point(wall)
+        self._save_extension_point()
         # checkpoints first: a run killed here restarts from the start, not from a
         # checkpoint whose frames are gone
         dem_io.remove_checkpoints(self.out / CHECKPOINT_FILE)
@@ -692,6 +699,9 @@ class ShearTest:
             wanted[f"x{round(xs * 1e4):03d}"] = int(np.argmin(np.abs(x - xs)))
         folder = self.out / "snapshots"
         folder.mkdir(exist_ok=True)
+        for stale in folder.glob("*.npz"):  # of an earlier test in this folder, with other snapshots_at
+            if stale.stem not in wanted:
+                stale.unlink()
         paths = {}
         for name, k in wanted.items():
             src = self.out / "frames" / f"frame{k:05d}.npz"

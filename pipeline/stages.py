@@ -32,11 +32,9 @@ def _version() -> str:
 
 def file_digest(path: Path) -> str:
     """SHA-256 of a file's content (not cached: file times are too coarse to trust)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    from dem.io import file_sha256
+
+    return file_sha256(path)
 
 
 def input_digests(inputs: Iterable[Path]) -> dict[str, str]:

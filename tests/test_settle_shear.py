@@ -317,6 +317,8 @@ def test_a_longer_test_goes_on_from_a_finished_one_bit_for_bit(app, truth, tmp_p
     with caplog.at_level(logging.INFO, logger="dem.shear"):
         ShearTest(state, app, law, tmp_path / "ext", x_max=0.0016, snapshots_at=[0.0002], **kw).run(resume=True)
     assert "lacks the snapshot of record 4; the test starts from the beginning" in caplog.text
+    # that fresh test leaves no snapshot of the one before (x004): write_vtk would show it
+    assert sorted(p.stem for p in (tmp_path / "ext" / "snapshots").glob("*.npz")) == ["A", "B", "C", "x002"]
     caplog.clear()
     with caplog.at_level(logging.INFO, logger="dem.shear"):
         ShearTest(state, app, paper_law(8.0), tmp_path / "ext", x_max=0.002, snapshots_at=[], **kw).run(resume=True)
@@ -324,6 +326,15 @@ def test_a_longer_test_goes_on_from_a_finished_one_bit_for_bit(app, truth, tmp_p
     # a test that does not end on a checkpoint keeps no state to go on from
     ShearTest(state, app, law, tmp_path / "odd", x_max=0.0007, snapshots_at=[], **kw).run()
     assert not (tmp_path / "odd" / "extend.npz").exists()
+    # only the very snapshot files the finished test wrote are taken for its frames
+    ShearTest(state, app, law, tmp_path / "swap", x_max=0.0008, snapshots_at=[0.0004], **kw).run()
+    snaps = tmp_path / "swap" / "snapshots"
+    (snaps / "x004.npz").write_bytes((snaps / "A.npz").read_bytes())
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="dem.shear"):
+        ShearTest(state, app, law, tmp_path / "swap", x_max=0.0012, snapshots_at=[0.0004], **kw).run(resume=True)
+    assert "lacks the snapshot of record 8; the test starts from the beginning" in caplog.text
+    assert (snaps / "x004.npz").read_bytes() == (tmp_path / "fresh" / "snapshots" / "x004.npz").read_bytes()
 
 
 def test_interrupted_settling_resumes_bit_for_bit(app, truth, tmp_path, caplog):
