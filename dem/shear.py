@@ -209,7 +209,8 @@ def write_vtk(shear_dir, name: str = "shear") -> Path:
     shear_dir = Path(shear_dir)
     final = shear_dir / "final_state.npz"
     if not final.is_file():
-        raise DEMError(f"no finished shear test in {shear_dir} (final_state.npz is missing); run `rodshear shear` first")
+        raise DEMError(f"no finished shear test in {shear_dir} (final_state.npz is missing); "
+                       "run `rodshear shear` first")
     base = dem_io.read_state_file(final).state
     by_record: dict[int, list[tuple[str, dict]]] = {}
     for path in sorted((shear_dir / "snapshots").glob("*.npz")):

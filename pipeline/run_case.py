@@ -175,8 +175,8 @@ def _run_chain(case: Path, cfg: dict, out: Path, photo_before: Path, during: lis
     def do_detect(folder: Path):
         return _detect(read_image(photo_before, mirror=cfg["imaging"]["mirror"]), cfg, folder)
 
-    stages.append(run_stage("detect", out / "detect", [photo_before], stage_settings(cfg, DETECT_KEYS), do_detect, force,
-                            outputs=["particles.csv"]))
+    stages.append(run_stage("detect", out / "detect", [photo_before], stage_settings(cfg, DETECT_KEYS), do_detect,
+                            force, outputs=["particles.csv"]))
     particles = out / "detect" / "particles.csv"
     warnings += [f"photo {photo_before.name}: {w}" for w in (stages[-1].value or {}).get("warnings", [])]
     narrow = span_warning(read_particle_table(particles), cfg["apparatus"]["width_m"])
@@ -388,8 +388,8 @@ def _model_chain(job, bars=None, progress_queue=None) -> list[StageResult]:
         with bars(f"settle {tag}", 1.0, "of max time") as bar:
             return _small(run_settle(particles, folder, cfg_phi, progress=bar.to, check_span=False))
 
-    chain = [run_stage(f"settle_{tag}", out / f"settle_{tag}", [particles], stage_settings(cfg_phi, SETTLE_KEYS), do_settle, force,
-                       outputs=["state.npz"])]
+    chain = [run_stage(f"settle_{tag}", out / f"settle_{tag}", [particles], stage_settings(cfg_phi, SETTLE_KEYS),
+                       do_settle, force, outputs=["state.npz"])]
     sc = json.loads(json.dumps(shear_cfg))
     sc["material"]["phi_mu_deg"] = phi
     chain.append(shear_stage(f"shear_{tag}", out / f"settle_{tag}", out / f"shear_{tag}", sc,

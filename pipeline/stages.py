@@ -232,6 +232,6 @@ def run_stage(name: str, folder: Path, inputs: Iterable[Path], settings: dict, f
     except (TypeError, ValueError):
         stored = None
     write_json(record, {"stage": name, "key": key, "completed": True, "wall_time_s": wall, "value": stored,
-                         "inputs": [str(p) for p in inputs], "input_digests": sorted(digests.values()), "settings": settings,
-                         "version": _version()})
+                         "inputs": [str(p) for p in inputs], "input_digests": sorted(digests.values()),
+                         "settings": settings, "version": _version()})
     return StageResult(name, folder, "ran", wall, value, outputs, reason)
