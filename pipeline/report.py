@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dem import io as dem_io
 from pipeline import figures as figs
 
 log = logging.getLogger(__name__)
@@ -117,8 +118,37 @@ def embed_png(path) -> str:
 # --------------------------------------------------------------------------------------
 # Sections from stage outputs
 # --------------------------------------------------------------------------------------
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def _sci(value: float, digits: int = 3) -> str:
+    """``value`` as a × 10ⁿ with ``digits`` significant digits (9.00 × 10⁹)."""
+    if not (isinstance(value, (int, float)) and math.isfinite(value)) or value == 0:
+        return _fmt(value)
+    exp = int(math.floor(math.log10(abs(value))))
+    mant = round(value / 10.0**exp, digits - 1)
+    if abs(mant) >= 10.0:
+        mant, exp = mant / 10.0, exp + 1
+    return f"{mant:.{digits - 1}f} × 10{str(exp).translate(_SUPERSCRIPT)}"
+
+
+def constant_rows(law, preset: str | None = None, density: float | None = None) -> list:
+    """Rows (quantity, value) of a contact law, per contact type, in SI per metre of rod: what
+    a paper's methods section lists for the model."""
+    rows = []
+    if preset:
+        rows.append(("contact constants", str(preset)))
+    if density is not None:
+        rows.append(("rod density", f"{density:g} kg/m³"))
+    for name, p in (("rod–rod", law.disc_disc), ("rod–box", law.disc_box), ("rod–plate", law.disc_plate)):
+        rows.append((f"{name}: k_n / k_s / η_n / η_s / φ",
+                     f"{_sci(p.kn)} Pa / {_sci(p.ks)} Pa / {_sci(p.eta_n)} Pa·s / {_sci(p.eta_s)} Pa·s / "
+                     f"{math.degrees(math.atan(p.mu)):.1f}°"))
+    return rows
+
+
 def summary_rows(*, detection: dict | None = None, particles: dict | None = None, settle: dict | None = None,
-                 runs=None, metrics=None) -> list:
+                 runs=None, metrics=None, constants: dict | None = None) -> list:
     """Rows (quantity, value) of the summary table, with section rows ``{"section": name}``.
 
     Parameters
@@ -133,6 +163,8 @@ def summary_rows(*, detection: dict | None = None, particles: dict | None = None
         Shear summaries (``summary.json``), one per friction angle.
     metrics : list of dict, optional
         ``metrics.csv`` rows; summarised per photo over the regions (n-weighted).
+    constants : dict, optional
+        Label of a shear test -> its :func:`constant_rows`, shown in its section.
     """
     rows: list = []
     if detection or particles:
@@ -179,6 +211,7 @@ def summary_rows(*, detection: dict | None = None, particles: dict | None = None
                          f"{ro.get('count', '?')}, max {_fmt(ro.get('max_m', math.nan) * 1e3)} mm"))
     for label, s in runs or []:
         rows.append({"section": f"Shear test, {label}"})
+        rows += (constants or {}).get(label, [])
         spec = (("peak (τ/σ)a", "peak_ratio_apparent", 1.0, ""), ("at x", "x_peak_m", 1e3, " mm"),
                 ("peak (τ/σ)t", "peak_ratio_true", 1.0, ""), ("(τ/σ)t at the peak of (τ/σ)a", "ratio_true_at_peak", 1.0, ""),
                 ("residual (τ/σ)a (last 20 % of x)", "residual_ratio_apparent", 1.0, ""),
@@ -481,6 +514,7 @@ def write_case_report(out_dir, *, particles_csv=None, settle_dir=None, shear_dir
     if settle_dir is not None:
         infos["settle"] = _json(Path(settle_dir) / "run.json")
     runs = []
+    constants: dict = {}
     auto_t: dict = {}
     if detection and (detection.get("seconds") or {}).get("total") is not None:
         auto_t["detect"] = detection["seconds"]["total"]
@@ -500,6 +534,14 @@ def write_case_report(out_dir, *, particles_csv=None, settle_dir=None, shear_dir
                 log.warning("cannot read %s for its label: %s", d, exc)
         if s:
             runs.append((label, s))
+            try:
+                law = dem_io.read_state_file(d / "final_state.npz").law
+            except Exception as exc:  # the report still lists the summary
+                log.warning("cannot read the contact law of %s: %s", d, exc)
+                law = None
+            if law is not None:
+                material = (info.get("config") or {}).get("material") or {}
+                constants[label] = constant_rows(law, material.get("preset"), material.get("density_kg_m3"))
             if s.get("wall_time_s") is not None:
                 auto_t[f"shear ({label})"] = s["wall_time_s"]
     metrics = read_metrics(Path(compare_dir) / "metrics.csv") if compare_dir is not None and \
@@ -511,6 +553,6 @@ def write_case_report(out_dir, *, particles_csv=None, settle_dir=None, shear_dir
         figures = [(paths[0], figs.caption_for(stem)) for stem, paths in sorted(figure_set.files.items()) if paths]
     return write_report(out_dir, title=title, figures=figures,
                         summary=summary_rows(detection=detection, particles=particles, settle=settle, runs=runs,
-                                             metrics=metrics),
+                                             metrics=metrics, constants=constants),
                         metrics=metrics, provenance=provenance_from_runs(infos), timings=timings or auto_t,
                         warnings=warnings, notes=figure_set.notes if figure_set is not None else None)

@@ -100,6 +100,12 @@ def test_figures_report_and_comparison(ran):
     for name in expected:
         assert name in text, f"report does not name {name}"
     assert parser.imgs >= len(expected)
+    # the model's constants, as a methods section lists them: the paper's Table 1 (9.0e10 dyn/cm
+    # per cm = 9.0e9 Pa; 7.9e5 dyn s/cm per cm = 7.9e4 Pa s), the case's rod-box angle of 12 deg
+    assert "rod–rod: k_n / k_s / η_n / η_s / φ 9.00 × 10⁹ Pa / 3.00 × 10⁸ Pa / 7.90 × 10⁴ Pa·s / 1.40 × 10⁴ Pa·s / 16.0°" \
+        in " ".join(text.split())
+    assert "rod–box: k_n / k_s / η_n / η_s / φ 9.00 × 10⁹ Pa / 3.00 × 10⁸ Pa / 7.90 × 10⁴ Pa·s / 1.40 × 10⁴ Pa·s / 12.0°" \
+        in " ".join(text.split())
     metrics = _csv(ran / "compare" / "metrics.csv")
     assert set(metrics["region"]) == {"all", "lower", "shear", "upper"}
     allrows = metrics[metrics["region"] == "all"]
