@@ -274,6 +274,9 @@ def _coerce_photo_list(where: str, value: Any) -> list[dict[str, Any]]:
         if not isinstance(item.get("file"), str):
             raise ConfigError(f"{where}[{i}] needs `file = \"photo.jpg\"`")
         x = item.get("x_m")
+        if isinstance(x, float) and math.isnan(x):  # as `rodshear init` leaves it
+            raise ConfigError(f"{where}[{i}] ({item['file']}) has x_m = nan: fill in the shear displacement at which "
+                              "the photo was taken, in metres, from the apparatus")
         if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x < 0:
             raise ConfigError(f"{where}[{i}] needs `x_m`, the shear displacement in metres (>= 0), got {x!r}")
         out.append({"file": item["file"], "x_m": float(x)})

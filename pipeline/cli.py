@@ -22,6 +22,7 @@ from pipeline.errors import ConfigError
 
 #: subcommand name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
+    "init": ("pipeline.cli_init", "start a case folder from its photos -> case.toml"),
     "detect": ("pipeline.cli_detect", "detect rods in a specimen photo -> particles.csv"),
     "settle": ("pipeline.cli_settle", "settle a particle table in the model box -> settled state"),
     "shear": ("pipeline.cli_shear", "run the direct shear test on a settled state -> record, snapshots"),
