@@ -472,6 +472,14 @@ def photo_roi(imaging: Mapping, width_px: int):
     return mirror_roi(imaging["roi_px"], width_px)
 
 
+def detect_options(imaging: Mapping, box_width_m: float, width_px: int) -> dict:
+    """The keyword arguments of :func:`imaging.detect.detect` for a photo ``width_px`` wide
+    as read, from an [imaging] table (or one like it) and the box's inner width [m]."""
+    return {"px_per_cm": imaging["px_per_cm"], "diameters_cm": imaging["diameters_cm"],
+            "free_sizes": imaging["free_sizes"], "distortion": imaging["distortion"],
+            "roi_px": photo_roi(imaging, width_px), "box_width_m": box_width_m}
+
+
 def friction_angles(cfg: Mapping) -> list[float]:
     """The interparticle friction angle(s) to run, as a list [deg]."""
     phi = cfg["material"]["phi_mu_deg"]

@@ -86,22 +86,14 @@ def _settings(args) -> dict:
 def run(args) -> int:
     from imaging.detect import detect, format_summary
     from imaging.io import read_image
-    from pipeline.case import photo_roi
+    from pipeline.case import detect_options
 
     s = _settings(args)
     out = Path(args.output)
     if out.exists() and out.is_dir():
         raise ImagingError(f"output path is a folder: {out}; give a file name such as particles.csv")
     image = read_image(args.photo, mirror=s["mirror"])
-    res = detect(
-        image,
-        px_per_cm=s["px_per_cm"],
-        diameters_cm=s["diameters_cm"],
-        free_sizes=s["free_sizes"],
-        distortion=s["distortion"],
-        roi_px=photo_roi(s, image.shape[1]),
-        box_width_m=s["box_width_m"],
-    )
+    res = detect(image, **detect_options(s, s["box_width_m"], image.shape[1]))
     text = format_summary(res.summary)
     for line in text.splitlines():
         log.info("%s", line)

@@ -20,9 +20,7 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
-    import math
-
-    from pipeline.init_case import init_case
+    from pipeline.init_case import init_case, tracked_text
 
     res = init_case(args.case, args.set, measure=not args.no_measure, force=args.force)
     print(f"{res['path']}: photo before shearing {res['before']}, {len(res['during'])} during shearing "
@@ -30,12 +28,8 @@ def run(args) -> int:
     if res["scale"]:
         print(f"  {res['before']}: {res['scale']['n_rods']} rods at {res['scale']['px_per_cm']:.3f} px/cm")
     for name, item in zip(res["during"], res["photos"]):
-        if "error" in item:
-            print(f"  {name}: could not be tracked: {item['error']}")
-        elif item:
-            dx = item.get("lower_half_dx_m", float("nan"))
-            moved = f"{dx * 1e3:.2f} mm" if math.isfinite(dx) else "an unknown distance"
-            print(f"  {name}: {item['linked']} of {item['rods']} rods tracked, the lower half's rods moved {moved}")
+        if item:
+            print(f"  {name}: {tracked_text(item)}")
     if res["during"]:
         print(f"fill in each photo's x_m (metres, from the apparatus), then: rodshear run {args.case}")
     else:

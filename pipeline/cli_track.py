@@ -42,9 +42,9 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     from imaging.io import read_image, write_csv_atomic
     from imaging.track import SERIES_COLUMNS, TRACK_COLUMNS, detect_rods, rods_from_table, track_series
-    from pipeline.case import load_config, photo_roi
+    from pipeline.case import detect_options, load_config
     from pipeline.model_stages import read_particle_table
-    from pipeline.track_checks import camera_mask, camera_note, lower_half, tracking_notes
+    from pipeline.track_checks import camera_mask, camera_note, detection_table, lower_half, tracking_notes
 
     cfg = load_config(args.meta, args.set)
     img_cfg = cfg["imaging"]
@@ -75,10 +75,9 @@ def run(args) -> int:
         except DEMError:  # a table of pixel positions only: tracked all the same, x_m not checked
             table = None
     else:
-        rods, det = detect_rods(before, px_per_cm=px_per_cm, diameters_cm=img_cfg["diameters_cm"],
-                                free_sizes=img_cfg["free_sizes"], distortion=img_cfg["distortion"],
-                                roi_px=photo_roi(img_cfg, before.shape[1]), box_width_m=cfg["apparatus"]["width_m"])
-        table = {"id": rods.ids, "x_m": det.xy_m[:, 0], "y_m": det.xy_m[:, 1], "r_m": det.r_m}
+        rods, det = detect_rods(before, **detect_options(dict(img_cfg, px_per_cm=px_per_cm), cfg["apparatus"]["width_m"],
+                                                         before.shape[1]))
+        table = detection_table(rods, det)
     images = [read_image(a, mirror=mirror) for a in afters]
     ppm = rods.px_per_m
     # the box's x axis on screen (y down), turned by the tilt the frame was levelled by

@@ -74,16 +74,14 @@ def measure_photos(before: Path, later: list[Path], cfg: dict) -> tuple[dict, li
     from imaging.errors import ImagingError
     from imaging.io import read_image
     from imaging.track import detect_rods, track_series
-    from pipeline.case import photo_roi
-    from pipeline.track_checks import lower_half
+    from pipeline.case import detect_options
+    from pipeline.track_checks import detection_table, lower_half
 
     img_cfg = cfg["imaging"]
     first = read_image(before, mirror=img_cfg["mirror"])
-    rods, det = detect_rods(first, px_per_cm=img_cfg["px_per_cm"], diameters_cm=img_cfg["diameters_cm"],
-                            free_sizes=img_cfg["free_sizes"], distortion=img_cfg["distortion"],
-                            roi_px=photo_roi(img_cfg, first.shape[1]), box_width_m=cfg["apparatus"]["width_m"])
+    rods, det = detect_rods(first, **detect_options(img_cfg, cfg["apparatus"]["width_m"], first.shape[1]))
     scale = {"px_per_cm": float(det.px_per_m) / 100.0, "scale_source": det.scale_source, "n_rods": len(det)}
-    table = {"id": rods.ids, "x_m": det.xy_m[:, 0], "y_m": det.xy_m[:, 1], "r_m": det.r_m}
+    table = detection_table(rods, det)
     items = []
     for path in later:
         try:
@@ -99,6 +97,17 @@ def measure_photos(before: Path, later: list[Path], cfg: dict) -> tuple[dict, li
         items.append({"linked": linked, "rods": len(res),
                       **lower_half(res, table, cfg["apparatus"]["lower_depth_m"])})
     return scale, items
+
+
+def tracked_text(item: dict) -> str:
+    """What :func:`measure_photos` found in a later photo, in words ("" without measuring)."""
+    if "error" in item:
+        return f"could not be tracked: {item['error']}"
+    if not item:
+        return ""
+    dx = item.get("lower_half_dx_m", float("nan"))
+    moved = f"{dx * 1e3:.2f} mm" if math.isfinite(dx) else "an unknown distance"
+    return f"{item['linked']} of {item['rods']} rods tracked, the lower half's rods moved {moved}"
 
 
 def init_case(folder, overrides=(), measure: bool = True, force: bool = False) -> dict:
@@ -149,12 +158,9 @@ def init_case(folder, overrides=(), measure: bool = True, force: bool = False) -
         lines += ["", "[[photos.during]]", f"file = {_toml(p.name)}",
                   "# x_m: the lower half's shear displacement when this photo was taken [m], from the apparatus"]
         if "error" in item:
-            lines.append(f"# (could not be tracked: {item['error']})")
+            lines.append(f"# ({tracked_text(item)})")
         elif item:
-            dx = item.get("lower_half_dx_m", float("nan"))
-            moved = f"{dx * 1e3:.2f} mm" if math.isfinite(dx) else "an unknown distance"
-            lines.append(f"# ({item['linked']} of {item['rods']} rods tracked; the lower half's rods moved {moved}, "
-                         "a few per cent less than the box)")
+            lines.append(f"# ({tracked_text(item)}, a few per cent less than the box)")
         lines.append("x_m = nan")
     note = None
     if scale and "px_per_cm" not in given.get("imaging", {}):

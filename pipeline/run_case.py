@@ -36,8 +36,8 @@ import numpy as np
 from imaging.errors import ImagingError
 from imaging.io import near_names
 from pipeline import compare as cmp
-from pipeline.case import (DETECT_KEYS, SETTLE_KEYS, TRACK_KEYS, case_path, friction_angles, load_config, photo_roi,
-                           resolve_threads, stage_settings, usable_cores)
+from pipeline.case import (DETECT_KEYS, SETTLE_KEYS, TRACK_KEYS, case_path, detect_options, friction_angles,
+                           load_config, resolve_threads, stage_settings, usable_cores)
 from pipeline.errors import ConfigError
 from pipeline.stages import StageResult, hold_folder, output_folder, run_stage
 from pipeline.track_checks import camera_mask, camera_note, lower_half, tracking_notes
@@ -473,10 +473,7 @@ def _stage_files(st: StageResult) -> list[Path]:
 def _detect(image, cfg: dict, folder: Path) -> dict:
     from imaging.detect import detect
 
-    im = cfg["imaging"]
-    res = detect(image, px_per_cm=im["px_per_cm"], diameters_cm=None if im["free_sizes"] else im["diameters_cm"],
-                 free_sizes=im["free_sizes"], distortion=im["distortion"], roi_px=photo_roi(im, image.shape[1]),
-                 box_width_m=cfg["apparatus"]["width_m"])
+    res = detect(image, **detect_options(cfg["imaging"], cfg["apparatus"]["width_m"], image.shape[1]))
     return json.loads(json.dumps(res.write_outputs(folder / "particles.csv", image, folder / "overlay.png"),
                                  default=str))
 

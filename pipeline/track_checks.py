@@ -1,13 +1,13 @@
 """Checks of a tracked photo shared by ``rodshear run`` and ``rodshear track``: did the
 lower half move by the photo's ``x_m``, and how did the camera itself move.
 
-* :func:`lower_half_shift` and :func:`shift_note`: the median horizontal displacement of
-  the rods well inside the lower half against ``x_m``, and the warning where they differ
-  (swapped photos, a mistyped ``x_m``, a photo upside down or mirrored, a camera bump).
-* :func:`lower_half_scale` and :func:`scale_note`: the lower half moves as one body, so the
-  distances between its rods keep their length unless the photo's scale changed (a zoom or
-  a refocus between the photos).
-* :func:`lower_half` and :func:`tracking_notes`: both measures of a photo, and its warnings.
+* :func:`lower_half`: two measures of a photo's lower half. The median horizontal
+  displacement of the rods well inside it, which :func:`shift_note` holds against ``x_m``
+  (swapped photos, a mistyped ``x_m``, a photo upside down or mirrored, a camera bump); and
+  the change of the distances between them, which :func:`scale_note` warns about: the
+  lower half moves as one body, so they keep their length unless the photo's scale changed
+  (a zoom or a refocus between the photos). :func:`tracking_notes` gives both warnings.
+* :func:`detection_table`: the particle-table columns these read, from a detection.
 * :func:`camera_mask` and :func:`camera_note`: the region the camera's own motion is
   measured on (``imaging.correct_camera_motion``) and one line on what was found.
 """
@@ -39,20 +39,10 @@ def _deep_lower(res, table: dict, lower_depth_m: float):
     return xy0[deep], res.d_m[deep], margin
 
 
-def lower_half_shift(res, table: dict, lower_depth_m: float) -> float:
-    """Median horizontal displacement [m] of the linked rods well inside the lower half
-    (centres a largest diameter below the shear plane) in a tracked photo; NaN if none.
-
-    ``res`` is the photo's :class:`imaging.track.TrackResult`, ``table`` the particle
-    table of the photo before (:func:`pipeline.model_stages.read_particle_table`)."""
-    return _median_dx(_deep_lower(res, table, lower_depth_m)[1])
-
-
-def lower_half_scale(res, table: dict, lower_depth_m: float) -> float:
-    """Median relative change of the distances between rods well inside the lower half, from
-    the photo before to this one (pairs farther apart than ten largest radii); NaN with too
-    few. The lower half moves as one body: a change is the photo's scale (0.003 = 0.3 %)."""
-    return _scale(*_deep_lower(res, table, lower_depth_m))
+def detection_table(rods, det) -> dict:
+    """The particle-table columns :func:`lower_half` reads (``id``, ``x_m``, ``y_m``,
+    ``r_m``), from :func:`imaging.track.detect_rods`'s rods and detection."""
+    return {"id": rods.ids, "x_m": det.xy_m[:, 0], "y_m": det.xy_m[:, 1], "r_m": det.r_m}
 
 
 def _median_dx(d: np.ndarray) -> float:
@@ -71,7 +61,13 @@ def _scale(xy0: np.ndarray, d: np.ndarray, margin: float) -> float:
 
 
 def lower_half(res, table: dict, lower_depth_m: float) -> dict:
-    """Both measures of a tracked photo's lower half, as its ``photos`` item keeps them."""
+    """Both measures of a tracked photo's lower half, as its ``photos`` item keeps them:
+    ``lower_half_dx_m``, the median horizontal displacement [m] of the linked rods well
+    inside the lower half (centres a largest diameter below the shear plane), and
+    ``lower_half_scale``, the median relative change of the distances between them from the
+    photo before (pairs farther apart than ten largest radii; 0.003 = 0.3 %); NaN where too
+    few. ``res`` is the photo's :class:`imaging.track.TrackResult`, ``table`` the particle
+    table of the photo before (:func:`pipeline.model_stages.read_particle_table`)."""
     xy0, d, margin = _deep_lower(res, table, lower_depth_m)
     return {"lower_half_dx_m": _median_dx(d), "lower_half_scale": _scale(xy0, d, margin)}
 
