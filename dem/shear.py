@@ -214,8 +214,7 @@ def write_vtk(shear_dir, name: str = "shear") -> Path:
     base = dem_io.read_state_file(final).state
     by_record: dict[int, list[tuple[str, dict]]] = {}
     for path in sorted((shear_dir / "snapshots").glob("*.npz")):
-        with np.load(path, allow_pickle=False) as data:
-            arrays = dict(data)
+        arrays = _load_npz(path)
         by_record.setdefault(int(arrays["record_index"]), []).append((path.stem, arrays))
     if not by_record:
         raise DEMError(f"no snapshots in {shear_dir / 'snapshots'}; run the shear test again")
@@ -270,6 +269,12 @@ def _savez_to(tmp: Path, arrays: dict) -> None:
 
 def _atomic_savez(path: Path, arrays: dict) -> None:
     dem_io.atomic_write(path, lambda tmp: _savez_to(tmp, arrays))
+
+
+def _load_npz(path: Path) -> dict:
+    """The arrays of a frame or snapshot file (:func:`_atomic_savez`), read whole."""
+    with np.load(path, allow_pickle=False) as data:
+        return dict(data)
 
 
 #: the source the results depend on, for the "+modified" mark of :func:`git_revision`
@@ -516,8 +521,7 @@ class ShearTest:
             if not snap.is_file() or dem_io.file_sha256(snap) != digest:
                 continue
             try:
-                with np.load(snap, allow_pickle=False) as data:
-                    arrays = dict(data)
+                arrays = _load_npz(snap)
             except (OSError, ValueError):
                 continue
             j = int(arrays.pop("record_index", -1))
@@ -707,8 +711,7 @@ class ShearTest:
         for name, k in wanted.items():
             src = self.out / "frames" / f"frame{k:05d}.npz"
             dst = folder / f"{name}.npz"
-            with np.load(src, allow_pickle=False) as data:
-                arrays = dict(data)
+            arrays = _load_npz(src)
             arrays["record_index"] = np.array(k)
             arrays["x_m"] = np.array(x[k])
             _atomic_savez(dst, arrays)
