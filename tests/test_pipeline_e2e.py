@@ -36,6 +36,19 @@ def ran(case, tmp_path_factory):
     return out
 
 
+def _run_again(case, ran, tmp_path, *args):
+    """`rodshear run` of ``case`` into a copy of the module's output folder, with the module
+    run's options and ``args``: the copy, its run record and each stage's status."""
+    import shutil
+
+    out = tmp_path / "out"
+    shutil.copytree(ran, out)
+    code = main(["run", str(case), "-o", str(out), "--quiet", "--set", "test.rate_m_per_s=0.02", *args])
+    assert code == 0
+    run = json.loads((out / "run.json").read_text())
+    return out, run, {st["name"]: st["status"] for st in run["stages"]}
+
+
 def _csv(path):
     return np.atleast_1d(np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding="utf-8",
                                        missing_values="", filling_values=np.nan))
@@ -158,12 +171,7 @@ def test_a_later_photo_of_another_specimen_is_reported(case, ran, tmp_path):
     shutil.copytree(case, other)
     img = cv2.imread(str(other / "x040.jpg"))
     cv2.imwrite(str(other / "x040.jpg"), np.ascontiguousarray(img[:, ::-1]))  # mirrored: another arrangement
-    out = tmp_path / "out"
-    shutil.copytree(ran, out)
-    code = main(["run", str(other), "-o", str(out), "--quiet", "--set", "test.rate_m_per_s=0.02"])
-    assert code == 0
-    run = json.loads((out / "run.json").read_text())
-    status = {s["name"]: s["status"] for s in run["stages"]}
+    out, run, status = _run_again(other, ran, tmp_path)
     assert status["shear_phi16"] == "skipped" and status["track"] == "ran"   # only what changed is redone
     assert any("x040.jpg" in w and "another specimen" in w for w in run["warnings"])
     assert "another specimen" in (out / "report.html").read_text(encoding="utf-8")
@@ -173,15 +181,7 @@ def test_photos_beyond_the_test_are_tracked_not_compared(ran, case, tmp_path):
     """A shorter test than the photos (x_max 0.3 cm, photos at 0.2 and 0.4 cm): the run
     compares the photo it reaches and says which it leaves out (it failed at the comparison
     before, on a missing snapshot)."""
-    import shutil
-
-    out = tmp_path / "out"
-    shutil.copytree(ran, out)
-    code = main(["run", str(case), "-o", str(out), "--quiet", "--set", "test.rate_m_per_s=0.02",
-                 "--set", "test.x_max_m=0.003"])
-    assert code == 0
-    run = json.loads((out / "run.json").read_text())
-    status = {s["name"]: s["status"] for s in run["stages"]}
+    out, run, status = _run_again(case, ran, tmp_path, "--set", "test.x_max_m=0.003")
     # settling reads no key of the test but its surcharge and time step: it stands
     assert status["detect"] == status["settle_phi16"] == status["track"] == "skipped"
     assert status["shear_phi16"] == "ran"
@@ -195,31 +195,18 @@ def test_photos_beyond_the_test_are_tracked_not_compared(ran, case, tmp_path):
 
 
 def test_the_camera_motion_correction_redoes_the_tracking_only(case, ran, tmp_path):
-    import shutil
-
-    out = tmp_path / "out"
-    shutil.copytree(ran, out)
-    code = main(["run", str(case), "-o", str(out), "--quiet", "--set", "test.rate_m_per_s=0.02",
-                 "--set", "imaging.correct_camera_motion=true"])
-    assert code == 0
-    run = json.loads((out / "run.json").read_text())
-    status = {s["name"]: s["status"] for s in run["stages"]}
+    out, run, status = _run_again(case, ran, tmp_path, "--set", "imaging.correct_camera_motion=true")
     assert status["track"] == "ran"
     assert status["detect"] == status["settle_phi16"] == status["shear_phi16"] == "skipped"
     assert "camera" in json.loads((out / "track" / "stage.json").read_text())["value"]["photos"][0]
 
 
 def test_vtk_writes_each_shear_test_for_paraview_without_running_it_again(case, ran, tmp_path, capsys):
-    import shutil
     import xml.etree.ElementTree as ET
 
-    out = tmp_path / "out"
-    shutil.copytree(ran, out)
     capsys.readouterr()
-    code = main(["run", str(case), "-o", str(out), "--quiet", "--set", "test.rate_m_per_s=0.02", "--vtk"])
-    assert code == 0
-    run = json.loads((out / "run.json").read_text())
-    assert all(s["status"] == "skipped" for s in run["stages"])
+    out, run, status = _run_again(case, ran, tmp_path, "--vtk")
+    assert all(st == "skipped" for st in status.values())
     pvd = out / "shear_phi16" / "vtk" / "shear_particles.pvd"
     assert f"ParaView: {pvd}" in capsys.readouterr().out
     files = [d.get("file") for d in ET.parse(pvd).getroot().iter("DataSet")]
