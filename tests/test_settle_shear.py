@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -361,6 +362,9 @@ def test_interrupted_settling_resumes_bit_for_bit(app, truth, tmp_path, caplog):
         settle(photo, r, app, law, max_time_s=0.5, checkpoint=ck_b, checkpoint_particle_steps=every,
                progress=interrupt)
     assert ck_b.exists()
+    ck_c = tmp_path / "c" / "checkpoint.npz"  # the same checkpoint, for other inputs below
+    ck_c.parent.mkdir()
+    shutil.copyfile(ck_b, ck_c)
     resumed = []
     with caplog.at_level("INFO", logger="dem.settle"):
         res = settle(photo, r, app, law, max_time_s=0.5, checkpoint=ck_b, checkpoint_particle_steps=every,
@@ -374,9 +378,15 @@ def test_interrupted_settling_resumes_bit_for_bit(app, truth, tmp_path, caplog):
         np.testing.assert_array_equal(getattr(res.state.discs, name), getattr(ref.state.discs, name))
     np.testing.assert_array_equal(res.state.contacts.delta0, ref.state.contacts.delta0)
     assert res.report["history"] == ref.report["history"]
-    # a checkpoint of other inputs is not resumed: the run starts afresh and still agrees
-    other = settle(photo * 1.0001, r, app, law, max_time_s=0.5, checkpoint=ck, checkpoint_particle_steps=every)
-    assert other.report["steps"] != ref.report["steps"] or not np.array_equal(other.state.discs.xy, ref.state.discs.xy)
+    # a sound checkpoint of other inputs is passed over: that run starts from t = 0
+    caplog.clear()
+    started = []
+    with caplog.at_level("INFO", logger="dem"):
+        settle(photo * 1.0001, r, app, law, max_time_s=0.5, checkpoint=ck_c, checkpoint_particle_steps=every,
+               resume=True, progress=started.append)
+    assert "it belongs to other inputs" in caplog.text
+    assert not any("settling resumes" in m for m in caplog.messages)
+    assert started[0] == 0.0 and not ck_c.exists()
 
 
 def test_blow_up_stops_and_saves_the_state(app, truth, tmp_path):
