@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from pipeline.stages import STAGE_FILE, run_stage
 
 
@@ -35,10 +37,8 @@ def test_a_failed_stage_is_redone(tmp_path):
     def boom(folder):
         raise RuntimeError("killed")
 
-    try:
+    with pytest.raises(RuntimeError, match="killed"):
         run_stage("s", out, [], {}, boom)
-    except RuntimeError:
-        pass
     assert json.loads((out / STAGE_FILE).read_text())["completed"] is False
     assert run_stage("s", out, [], {}, lambda f: 3).status == "ran"
 
