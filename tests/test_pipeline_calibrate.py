@@ -14,11 +14,9 @@ import json
 import numpy as np
 import pytest
 
-pytest.importorskip("distributed")
-
-from pipeline.calibrate import W_RATIO, W_Y, misfit  # noqa: E402
-from pipeline.cli import main  # noqa: E402
-from pipeline.make_samples import make_case  # noqa: E402
+from pipeline.calibrate import W_RATIO, W_Y, misfit
+from pipeline.cli import main
+from pipeline.make_samples import make_case
 
 LAB_PHI_MU_DEG = 12.0
 SET = ["--set", "test.rate_m_per_s=0.02"]
@@ -64,6 +62,7 @@ def test_recovers_the_laboratory_friction_angle(calibrated):
 def test_rerun_reuses_every_evaluation(case, dask_cluster, calibrated, tmp_path):
     out, res = calibrated
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("stage.json")}
+    assert len(stamps) >= res["n_evaluations"] == 10   # each evaluation has its cached stages
     code = main(["calibrate", str(case), "--fit", "material.phi_mu_deg=6:20", "-o", str(out), "--rounds", "2",
                  "--scheduler", dask_cluster.scheduler_address, "--quiet", *SET])
     assert code == 0

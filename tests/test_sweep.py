@@ -21,11 +21,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("distributed")
-
-from pipeline.cli import main  # noqa: E402
-from pipeline.make_samples import make_case  # noqa: E402
-from pipeline.sweep import TIMING_COLUMNS, run_sweep  # noqa: E402
+from pipeline.cli import main
+from pipeline.make_samples import make_case
+from pipeline.sweep import TIMING_COLUMNS, run_sweep
 
 VARY = {"material.phi_mu_deg": [8.0, 20.0], "settle.max_time_s": [2.0, 0.001]}
 VARY_ARGS = ["--vary", "material.phi_mu_deg=8,20", "--vary", "settle.max_time_s=2,0.001"]
@@ -121,10 +119,12 @@ def test_rerun_reuses_every_finished_stage(case, swept, dask_cluster):
     out, res, _ = swept
     before = (out / "sweep.csv").read_bytes()
     stamps = {p: t for p, t in _stage_records(out).items() if json.loads(p.read_text()).get("completed")}
+    assert len(stamps) >= 6                    # two finished runs: settle, shear, compare each
     again = run_sweep([case], VARY, out, scheduler=dask_cluster.scheduler_address, overrides=SET)
-    for run in again["runs"]:
-        if run["ok"]:
-            assert [s["status"] for s in run["stages"]] == ["skipped"] * 3   # settle, shear, compare
+    ok = [run for run in again["runs"] if run["ok"]]
+    assert len(ok) == 2                        # settle.max_time_s = 0.001 fails for both angles
+    for run in ok:
+        assert [s["status"] for s in run["stages"]] == ["skipped"] * 3   # settle, shear, compare
     now = _stage_records(out)
     assert all(now[p] == t for p, t in stamps.items())                    # no finished stage redone
     assert (out / "sweep.csv").read_bytes() == before                     # runtimes are the stored ones
