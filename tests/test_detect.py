@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from imaging.bench import match_truth
 from imaging.detect import detect
@@ -125,17 +126,29 @@ def test_free_sizes_finds_the_two_classes(photo60):
     np.testing.assert_allclose(np.sort(res.class_diameters_m), [0.005, 0.009], rtol=0.06)
 
 
-def test_roi_excludes_outside(photo30):
-    """An explicit ROI keeps only the rods whose centres lie in it."""
+def test_roi_excludes_outside_and_sets_the_origin(photo30):
+    """An explicit ROI keeps only the rods whose centres lie in it, and its lower left corner
+    is the origin of x_m, y_m (the box's inner wall is not looked for)."""
     x0, y0 = photo30.roi_px[:, 0].min(), photo30.roi_px[:, 1].min()
     x1, y1 = photo30.roi_px[:, 0].max(), photo30.roi_px[:, 1].max()
+    x0 += 90.0  # 3 cm inside the box's left wall
     xm = 0.5 * (x0 + x1)
     res = detect(photo30.image, px_per_cm=30.0, distortion=photo30.lens.k, roi_px=(x0, y0, xm, y1))
-    assert np.all(res.xy_px[:, 0] <= xm + 1e-9)
-    left = photo30.truth["x_px"] < xm - 0.45 * 30
-    assert len(res) >= left.sum()
-    # origin comes from the ROI corner: x_m of a rod is its distance from the ROI's left side
-    assert np.all(res.xy_m[:, 0] > 0)
+    assert np.all((res.xy_px[:, 0] >= x0 - 1e-9) & (res.xy_px[:, 0] <= xm + 1e-9))
+    t = photo30.truth
+    inside = (t["x_px"] > x0 + 0.45 * 30) & (t["x_px"] < xm - 0.45 * 30)
+    assert len(res) >= inside.sum() > 50
+    # the expected origin: the ROI's corners in the renderer's ideal frame (its own lens)
+    cu = photo30.lens.undistort(np.array([[x0, y0], [x0, y1], [xm, y1]]), photo30.image.shape[:2])
+    left, bottom = cu[:, 0].min(), cu[:, 1].max()
+    d, k = cKDTree(np.column_stack([t["x_px"], t["y_px"]])).query(res.xy_px, distance_upper_bound=3.0)
+    assert np.isfinite(d).all()
+    want_x = (t["x_px_ideal"][k] - left) / photo30.px_per_m
+    want_y = (bottom - t["y_px_ideal"][k]) / photo30.px_per_m
+    tol = 0.3 / photo30.px_per_m  # 0.3 px: three times the centre RMSE at 30 px/cm
+    assert np.abs(res.xy_m[:, 0] - want_x).max() < tol and np.abs(res.xy_m[:, 1] - want_y).max() < tol
+    # and that origin is not the wall's: the rods' x_m are 3 cm short of their true ones
+    assert abs(np.median(t["x_m"][k] - res.xy_m[:, 0]) - 0.03) < 0.002
 
 
 def test_summary_reports_classes_and_gaps(photo30):
@@ -304,8 +317,6 @@ def test_a_tilted_photo_is_levelled_on_the_floor(packing, deg):
         assert res.tilt_deg == pytest.approx(deg, abs=0.05)
         assert res.summary["tilt_deg"] == res.tilt_deg
         assert len(res) == len(pk.r_m)
-        from scipy.spatial import cKDTree
-
         d, j = cKDTree(res.xy_m).query(truth)
         assert np.median(d) < 60e-6 and d.max() < 150e-6, (np.median(d), d.max())
         dm = np.abs((res.marker_deg[j] - rr.truth["marker_deg"] + 180.0) % 360.0 - 180.0)
