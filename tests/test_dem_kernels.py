@@ -121,8 +121,15 @@ def _compare(res):
 def test_kernel_matches_naive_default_law(seed):
     res = _run_both(_setup(seed), LAW)
     _compare(res)
-    # the cases of interest occurred: sliding contacts and delta0 contacts
+    # the cases of interest occurred: sliding contacts (a stored spring beyond the Coulomb
+    # limit cut back to it; in one step of 1e-7 s a spring of ~1e-4 m changes by ~1e-7 m
+    # otherwise) and contacts that carry force beyond a reference overlap delta0
+    s_old = res["sim"].H[:, 0]
+    s_new = res["H"][:, 0]
+    touching = s_new != 0.0
     assert np.sum(np.abs(res["H"][:, 0]) > 0) > 10
+    assert np.sum(touching & (np.abs(s_new) < 0.5 * np.abs(s_old))) >= 3
+    assert np.sum(touching & (res["H"][:, 1] > 0.0)) >= 3
 
 
 def test_kernel_matches_naive_options():

@@ -265,9 +265,11 @@ def test_without_dashpots_the_spring_limits_and_cundall_is_recovered():
     dt_safe, report = mat.stable_time_step({"disc_disc": law.disc_disc}, [R_SMALL])
     lim = report.limiting
     assert lim.limited_by == "spring"
+    # Cundall's step of a pair is 2 sqrt(m_eff / k): normal 2 sqrt(m_eff / k_n), tangential
+    # 2 sqrt(m_eff / (3 k_s)) = sqrt(10) times longer with k_s = k_n / 30, so the normal limits
     m_eff = mat.disc_mass(R_SMALL) / 2
-    assert lim.dt_contact == pytest.approx(mat.cundall_dt(m_eff, KN) if lim.direction == "normal"
-                                           else mat.cundall_dt(m_eff / 3, KS), rel=1e-12)
+    assert KS == pytest.approx(KN / 30) and lim.direction == "normal"
+    assert lim.dt_contact == pytest.approx(mat.cundall_dt(m_eff, KN), rel=1e-12)
 
 
 def test_engine_objects_are_accepted():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import subprocess
 import sys
 
@@ -109,7 +110,12 @@ def test_flags_override_case_file(photo, tmp_path, capsys):
     rc, _, err = _run(capsys, ["detect", str(path), "-o", str(out), "--meta", str(case),
                                "--px-per-cm", str(PX_PER_CM), "--distortion", str(rr.lens.k1)])
     assert rc == 0, err
-    assert out.exists()
+    summary = json.loads(out.with_suffix(".summary.json").read_text())
+    assert summary["px_per_cm"] == PX_PER_CM
+    with open(out, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == len(rr.truth["x_px"])
+    np.testing.assert_allclose(sorted(float(r["r_m"]) for r in rows), sorted(rr.truth["r_m"]), rtol=1e-9)
 
 
 def test_missing_file(tmp_path, capsys):

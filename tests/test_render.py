@@ -284,7 +284,7 @@ def test_bad_input_raises_imaging_error():
         render_specimen(np.zeros((1, 2)), [-0.003], [0], **BOX)
 
 
-def test_write_and_cli(tmp_path):
+def test_write_photo_and_truth(tmp_path):
     xy, r, mk = _scene()
     res = render_specimen(xy, r, mk, rng=1, **BOX)
     res.write(tmp_path / "p.jpg")
