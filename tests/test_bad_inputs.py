@@ -398,6 +398,7 @@ CASES = {
 def test_bad_input_gives_one_line_and_exit_code_2(name, tmp_path, capsys):
     build, fragment = CASES[name]
     argv, must_not_exist = build(tmp_path)
+    before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
     capsys.readouterr()
     code = main(argv)
     err = capsys.readouterr().err
@@ -408,6 +409,12 @@ def test_bad_input_gives_one_line_and_exit_code_2(name, tmp_path, capsys):
     assert fragment in lines[0], lines[0]
     for p in must_not_exist:
         assert not p.exists(), f"{p} was written"
+    # nothing lost: every file that was there is as it was (an -o that is a file included)
+    assert {p: p.read_bytes() for p in before} == before
+    # and nothing was written outside the output folder (an -o that is a file: nowhere)
+    out = Path(argv[argv.index("-o") + 1]) if "-o" in argv else None
+    new = [p for p in tmp_path.rglob("*") if p.is_file() and p not in before]
+    assert all(out is not None and out.is_dir() and out in p.parents for p in new), new
 
 
 def test_the_header_size_is_read_without_decoding():

@@ -467,8 +467,8 @@ def large():
     return reference_overlaps(state, law), app, law
 
 
-@pytest.mark.skipif(__import__("numba").config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
-@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("threads", [1, pytest.param(2, marks=pytest.mark.skipif(
+    __import__("numba").config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads (a machine with 2 cores)"))])
 def test_same_inputs_seed_and_threads_give_the_same_numbers(large, tmp_path, threads):
     state, app, law = large
     assert state.discs.n >= 400
