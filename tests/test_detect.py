@@ -76,8 +76,6 @@ def test_physical_frame_matches_truth(photo60):
     """x_m, y_m (undistorted, origin at the inner bottom-left corner) agree with the input."""
     res = detect(photo60.image, px_per_cm=60.0, distortion=photo60.lens.k)
     t_xy = np.column_stack([photo60.truth["x_px"], photo60.truth["y_px"]])
-    from scipy.spatial import cKDTree
-
     d, j = cKDTree(t_xy).query(res.xy_px)
     assert np.all(d < 1.0)
     err_m = res.xy_m - np.column_stack([photo60.truth["x_m"], photo60.truth["y_m"]])[j]
@@ -349,7 +347,6 @@ def test_the_places_of_rods_blur_lost_are_named(photo30):
     named place lies on a rod that was not found, or where such rods meet; a sharp photo
     names none."""
     import cv2
-    from scipy.spatial import cKDTree
 
     t = photo30.truth
     xy_t, r_t = np.column_stack([t["x_px"], t["y_px"]]), np.asarray(t["r_px"])
