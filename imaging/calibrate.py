@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -152,3 +153,148 @@ def calibrate_lens_checkerboard(images: Sequence[np.ndarray], pattern: tuple[int
     rms, K, dist, _r, _t = cv2.calibrateCamera(objp, imgp, (shape[1], shape[0]), K, dist, flags=flags)
     log.info("checkerboard calibration: reprojection rms %.3f px, k1 %.5f, k2 %.5f", rms, dist.ravel()[0], dist.ravel()[1])
     return float(dist.ravel()[0]), float(dist.ravel()[1])
+
+
+# --------------------------------------------------------------------------------------
+# Lens distortion from the box itself: its floor and walls are straight
+# --------------------------------------------------------------------------------------
+#: A rod counts as touching a wall when its outline lies within this fraction of the
+#: smallest rod radius of the wall's line (the last of the tightening steps below).
+BOX_LENS_TOLS = (0.5, 0.2, 0.1, 0.05)
+#: Fewest rods on the floor for a lens fit from the box; a wall needs BOX_LENS_MIN_WALL.
+BOX_LENS_MIN_FLOOR = 8
+BOX_LENS_MIN_WALL = 4
+#: k1 is searched in [-BOX_LENS_K_MAX, BOX_LENS_K_MAX] (the model folds over beyond ~ -1/3)
+BOX_LENS_K_MAX = 0.25
+#: Edges of the box a lens fit can use: (name, axis of the extreme point, side):
+#: the floor is the largest y + r (y down), the walls the smallest x - r and largest x + r.
+BOX_EDGES = (("floor", 1, +1), ("left wall", 0, -1), ("right wall", 0, +1))
+
+
+@dataclass(frozen=True)
+class BoxLensFit:
+    """Radial lens coefficient found by straightening the box's floor and walls.
+
+    Attributes
+    ----------
+    k1 : float
+        The :mod:`imaging.lens` coefficient (``k2`` held at 0).
+    k1_sd : float
+        Its standard deviation from the fit's residuals and curvature.
+    rods : dict of str -> int
+        Rods found touching each edge used (floor, left wall, right wall).
+    rms_px : float
+        Scatter of those rods' outlines about the straight edges at ``k1`` [px].
+    rms_px_at_zero : float
+        The same scatter with no lens correction [px]: how far the photo bends the edges.
+    """
+
+    k1: float
+    k1_sd: float
+    rods: dict
+    rms_px: float
+    rms_px_at_zero: float
+
+    def summary(self) -> dict:
+        return {"k1": self.k1, "k1_sd": self.k1_sd, "rods": dict(self.rods), "rms_px": self.rms_px,
+                "rms_px_uncorrected": self.rms_px_at_zero}
+
+
+def _edge_points(k1, xy_px, r_px, center, norm, axis, side):
+    """Extreme points of the rods' outlines along ``axis`` in the frame undistorted with k1:
+    (coordinate along the edge, coordinate across it)."""
+    from imaging.lens import undistort_px
+
+    xu = undistort_px(xy_px, (k1, 0.0), center, norm)
+    return xu[:, 1 - axis], xu[:, axis] + side * r_px
+
+
+def _line_sse(o, e):
+    A = np.column_stack([np.ones_like(o), o])
+    coef, *_ = np.linalg.lstsq(A, e, rcond=None)
+    res = e - A @ coef
+    return float(res @ res), coef
+
+
+def distortion_from_box(xy_px: np.ndarray, r_px: np.ndarray, shape, r_small_px: float) -> BoxLensFit:
+    """Radial lens coefficient k1 that makes the box's floor and walls straight.
+
+    Rods rest on the floor and lean on the side walls, so in an undistorted photo the
+    lowest points of the rods on the floor lie on one straight line, and the outer points
+    of the rods against each wall on another; barrel or pincushion distortion bows them.
+    The rods touching each edge are picked in the frame of the current estimate (the
+    outermost rod of each stretch, then every rod within a tightening band,
+    :data:`BOX_LENS_TOLS`, of the edge's straight line), and k1 minimises the scatter of
+    their outline points about straight lines (any tilt).
+
+    Parameters
+    ----------
+    xy_px : ndarray of shape (N, 2)
+        Rod centres as they appear in the photo [px].
+    r_px : ndarray of shape (N,)
+        Rod radii in the undistorted frame [px] (the nominal radii at the photo's scale:
+        measured radii add their scatter).
+    shape : tuple
+        Photo shape (H, W[, C]); the distortion centre is its centre (:mod:`imaging.lens`).
+    r_small_px : float
+        Smallest rod radius [px]: sets the band within which a rod touches an edge.
+
+    Raises
+    ------
+    ImagingError
+        Too few rods on the floor (a photo without the box's floor in it).
+    """
+    from scipy.optimize import minimize_scalar
+
+    xy_px = np.asarray(xy_px, float)
+    r_px = np.asarray(r_px, float)
+    center, norm = default_center_norm(shape)
+    bin_w = 4.0 * float(np.max(r_px))
+    sets = {}
+    k1 = 0.0
+
+    def sse(k, sets):
+        tot = 0.0
+        for name, axis, side in BOX_EDGES:
+            if name in sets:
+                idx = sets[name]
+                tot += _line_sse(*_edge_points(k, xy_px[idx], r_px[idx], center, norm, axis, side))[0]
+        return tot
+
+    for step, tol in enumerate(BOX_LENS_TOLS):
+        for _round in range(3):
+            new = {}
+            for name, axis, side in BOX_EDGES:
+                o, e = _edge_points(k1, xy_px, r_px, center, norm, axis, side)
+                if step == 0 and _round == 0:
+                    # the outermost rod of each stretch of the edge starts the line
+                    bins = np.floor((o - o.min()) / bin_w).astype(int)
+                    start = [np.flatnonzero(bins == b)[np.argmax(side * e[bins == b])] for b in np.unique(bins)]
+                else:
+                    start = sets.get(name, [])
+                if len(start) < 3:
+                    continue
+                _, coef = _line_sse(o[start], e[start])
+                dev = side * (e - (coef[0] + coef[1] * o))   # > 0 beyond the line
+                idx = np.flatnonzero(np.abs(dev) <= tol * r_small_px)
+                if len(idx) >= (BOX_LENS_MIN_FLOOR if name == "floor" else BOX_LENS_MIN_WALL):
+                    new[name] = idx
+            if "floor" not in new:
+                raise ImagingError(f"the lens distortion cannot be found from this photo: fewer than "
+                                   f"{BOX_LENS_MIN_FLOOR} rods line up on the box's floor; give the lens as numbers, "
+                                   "imaging.distortion = [k1, k2] (--distortion k1,k2), from a checkerboard "
+                                   "calibration (imaging.calibrate.calibrate_lens_checkerboard)")
+            same = new.keys() == sets.keys() and all(np.array_equal(new[n], sets[n]) for n in new)
+            sets = new
+            k1 = float(minimize_scalar(lambda k: sse(k, sets), bounds=(-BOX_LENS_K_MAX, BOX_LENS_K_MAX),
+                                       method="bounded", options={"xatol": 1e-7}).x)
+            if same:
+                break
+    n = sum(len(v) for v in sets.values())
+    dof = max(n - 2 * len(sets) - 1, 1)
+    s_min = sse(k1, sets)
+    h = 1e-4
+    curv = (sse(k1 + h, sets) - 2.0 * s_min + sse(k1 - h, sets)) / (h * h)
+    sd = math.sqrt(2.0 * s_min / dof / curv) if curv > 0 else math.inf
+    return BoxLensFit(k1=k1, k1_sd=sd, rods={name: len(v) for name, v in sets.items()},
+                      rms_px=math.sqrt(s_min / n), rms_px_at_zero=math.sqrt(sse(0.0, sets) / n))

@@ -83,3 +83,70 @@ def test_pixel_frame_round_trip_and_axes():
     p = ideal.to_pixel(xy_m)
     np.testing.assert_allclose(p[1] - p[0], [1200.0, 0.0])
     assert p[2, 1] < p[0, 1]
+
+
+# --------------------------------------------------------------------------------------
+# the lens from the box: its floor and walls are straight
+# --------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def specimen():
+    """A settled bidisperse specimen 20 x 10 cm (563 rods), markers at random angles."""
+    from imaging.packing import bidisperse_packing
+
+    rng = np.random.default_rng(12345)
+    pk = bidisperse_packing(width_m=0.20, height_m=0.10, rng=rng)
+    return pk, rng.uniform(0.0, 360.0, len(pk.r_m))
+
+
+def _rendered(specimen, px_per_cm, k1):
+    from imaging.render import RenderOptions, render_specimen
+
+    pk, marker = specimen
+    return render_specimen(pk.xy_m, pk.r_m, marker, box_width_m=0.20, size_class=pk.size_class, rng=7,
+                           options=RenderOptions(px_per_cm=px_per_cm, distortion=(k1, 0.0)))
+
+
+def _box_lens(image, px_per_cm):
+    from imaging.calibrate import distortion_from_box
+    from imaging.detect import detect
+
+    det = detect(image, px_per_cm=px_per_cm, distortion=(0.0, 0.0), markers=False)
+    return distortion_from_box(det.xy_px, det.r_m * det.px_per_m, image.shape, 0.25 * px_per_cm)
+
+
+@pytest.mark.parametrize("px_per_cm, k1", [(30.0, -0.05), (30.0, -0.02), (30.0, 0.0), (30.0, 0.015), (60.0, -0.02)])
+def test_the_lens_is_found_by_straightening_the_box(specimen, px_per_cm, k1):
+    """Renderer photos (its default camera: blur, vignetting, uneven light, noise, JPEG) of
+    a given barrel or pincushion lens, detected without lens correction: the k1 that makes
+    the floor and walls straight is the renderer's within 3 of its standard deviations
+    (0.0005-0.0006 at 30 px/cm, 0.0002 at 60)."""
+    fit = _box_lens(_rendered(specimen, px_per_cm, k1).image, px_per_cm)
+    assert fit.k1_sd < (0.001 if px_per_cm == 30.0 else 0.0004)
+    assert abs(fit.k1 - k1) <= max(3.0 * fit.k1_sd, 2e-4), (fit.k1, fit.k1_sd)
+    assert fit.rods["floor"] >= 25 and fit.rods["left wall"] >= 8 and fit.rods["right wall"] >= 8
+    # straight, the rods' outlines lie on the edges within a tenth of a pixel; bent, they did not
+    assert fit.rms_px < 0.1
+    if k1 != 0.0:
+        assert fit.rms_px_at_zero > 3.0 * fit.rms_px
+
+
+def test_the_box_lens_of_a_turned_photo(specimen):
+    """The edges' straight lines may have any slope: a camera turned by 2 deg about its axis."""
+    import cv2
+
+    img = _rendered(specimen, 30.0, -0.02).image
+    h, w = img.shape[:2]
+    turned = cv2.warpAffine(img, cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), 2.0, 1.0), (w, h),
+                            flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    fit = _box_lens(turned, 30.0)
+    assert abs(fit.k1 + 0.02) <= max(3.0 * fit.k1_sd, 2e-4), (fit.k1, fit.k1_sd)
+
+
+def test_no_floor_in_the_photo_no_lens_from_the_box(specimen):
+    from imaging.calibrate import distortion_from_box
+
+    rr = _rendered(specimen, 30.0, -0.02)
+    rods = rr.truth["y_px"] < 0.5 * rr.image.shape[0]   # the upper half of the photo: no floor
+    xy = np.column_stack([rr.truth["x_px"], rr.truth["y_px"]])[rods]
+    with pytest.raises(ImagingError, match="fewer than 8 rods line up on the box's floor; give the lens as numbers"):
+        distortion_from_box(xy, rr.truth["r_px_ideal"][rods], rr.image.shape, 7.5)
