@@ -255,3 +255,10 @@ MARKER_REFINE_ITER = 2
 #: (their errors are partly opposite; 0.65 gave the lowest RMSE at 30 and 60 px/cm:
 #: 1.04 / 0.31 deg for small rods against 1.47 / 0.43 with the free fit alone)
 MARKER_FREE_WEIGHT = 0.65
+
+# --- lens distortion from the box (imaging.calibrate.distortion_from_box) ---
+#: a given lens (also none) is warned about when straightening the box's floor and walls
+#: moves the rods by more than this [px] from where that lens puts them, and by more than
+#: LENS_WARN_SIGMAS times the fit's own uncertainty there
+LENS_WARN_SHIFT_PX = 0.5
+LENS_WARN_SIGMAS = 5.0

@@ -686,6 +686,18 @@ def _jsonable(obj):
     return obj
 
 
+def lens_text(lens: dict) -> str:
+    """The lens of a detection (its summary's "lens") in words."""
+    if lens.get("source") == "box":
+        rods = ", ".join(f"{v} rods on the {e}" for e, v in lens["rods"].items())
+        return (f"k1 = {lens['k1']:.5f} +- {lens['k1_sd']:.5f} found by straightening the box's edges ({rods}; "
+                f"outline scatter {lens['rms_px']:.3f} px, {lens['rms_px_uncorrected']:.3f} px uncorrected)")
+    text = f"k1 = {lens['k1']:g}, k2 = {lens['k2']:g} given"
+    if "box_k1" in lens:
+        text += f" (the box's edges are straightest at k1 = {lens['box_k1']:.5f} +- {lens['box_k1_sd']:.5f})"
+    return text
+
+
 def format_summary(s: dict) -> str:
     """Summary dict -> text lines (also logged by the CLI)."""
     lines = [f"rods: {s.get('n_rods', 0)}  scale: {s.get('px_per_cm', float('nan')):.3f} px/cm ({s.get('scale_source', '?')})"]
@@ -702,6 +714,8 @@ def format_summary(s: dict) -> str:
             f"overlapping {g['n_overlap']} (max {g['max_overlap_px']:.3f} px = {g['max_overlap_m'] * 1e3:.4f} mm), "
             f"gap median {g['median_gap_px']:.3f} px, rms |gap| {g['rms_gap_px']:.3f} px = {g['rms_gap_m'] * 1e3:.4f} mm"
         )
+    if s.get("lens"):
+        lines.append(f"lens: {lens_text(s['lens'])}")
     lines.append(f"markers read: {s.get('n_markers', 0)} of {s.get('n_rods', 0)}")
     if s.get("unfitted_faces_px"):
         lines.append(f"places that look like rods without a fitted circle: {len(s['unfitted_faces_px'])}")
@@ -1066,7 +1080,7 @@ def detect(
     px_per_cm: float | None = None,
     diameters_cm: Sequence[float] | None = (0.5, 0.9),
     free_sizes: bool = False,
-    distortion: Sequence[float] = (0.0, 0.0),
+    distortion: Sequence[float] | str = (0.0, 0.0),
     roi_px: Sequence[float] | None = None,
     box_width_m: float = 0.20,
     channel: str = "auto",
@@ -1085,8 +1099,12 @@ def detect(
         corrected with them.  Ignored with `free_sizes`.
     free_sizes : bool
         Rods of any size: classes are found from the measured radii.
-    distortion : sequence of float
-        Radial lens coefficients ``(k1[, k2])`` of :mod:`imaging.lens` (0 = none).
+    distortion : sequence of float or "auto"
+        Radial lens coefficients ``(k1[, k2])`` of :mod:`imaging.lens` (0 = none), or
+        ``"auto"``: k1 that makes the box's floor and walls straight
+        (:func:`imaging.calibrate.distortion_from_box`, on a first detection without lens
+        correction; k2 = 0), reported in ``summary["lens"]``. A given lens is checked the
+        same way and warned about where the box's edges disagree with it.
     roi_px : sequence of 4 float, optional
         Specimen region ``x0, y0, x1, y1`` [px] (the box interior); None = found
         from the photo.
@@ -1110,6 +1128,10 @@ def detect(
 
     from imaging.lens import LensModel
 
+    if isinstance(distortion, str):
+        return _detect_with_box_lens(image, distortion, px_per_cm=px_per_cm, diameters_cm=diameters_cm,
+                                     free_sizes=free_sizes, roi_px=roi_px, box_width_m=box_width_m, channel=channel,
+                                     markers=markers)
     t0 = time.perf_counter()
     img = np.asarray(image)
     if img.ndim not in (2, 3) or min(img.shape[:2]) < 8:
@@ -1340,6 +1362,9 @@ def detect(
         # a rod mostly outside leaves no trace to count, so the count may fall short
         warnings.append(f"the photo cuts through the specimen: about {sum(edge_cut.values())} rods are cut by its "
                         f"edges ({sides}) and left out, so a model built from it misses them; photograph the whole box")
+    lens_info = {"k1": k[0], "k2": k[1], "source": "given"}
+    warnings.append(_lens_check(xy, r_m * px_per_m, grey.shape, lens, float(np.min(class_d_m)) / 2 * px_per_m,
+                                lens_info))
     warnings = [w for w in warnings if w]
     for w in warnings:
         log.warning("%s", w)
@@ -1360,6 +1385,7 @@ def detect(
         "n_markers": int(np.sum(np.isfinite(mdeg))),
         "unfitted_faces_px": np.round(unfitted, 1).tolist(),
         "edge_agreement_median": sharp,
+        "lens": lens_info,
         "warnings": warnings,
         "seconds": {"setup": t_setup - t0, "fit": t_fit - t_setup, "classify": t_cls - t_fit, "markers": t_mk - t_cls,
                     "total": time.perf_counter() - t0},
@@ -1371,6 +1397,61 @@ def detect(
         px_per_m=float(px_per_m), origin_px=origin, roi_px=roi_poly, lens_k=(k[0], k[1]), image_shape=tuple(img.shape),
         channel=chan, scale_source=scale_source, tilt_deg=summary["tilt_deg"], summary=summary,
     )
+
+
+class _Muted(logging.Filter):
+    def filter(self, record):
+        return False
+
+
+def _detect_with_box_lens(image, word: str, **kw) -> DetectionResult:
+    """:func:`detect` with ``distortion="auto"``: a first detection without lens correction
+    (its warnings not logged), k1 from the box's straight edges, then the detection with it."""
+    from imaging.calibrate import distortion_from_box
+
+    if word.strip().lower() != "auto":
+        raise ImagingError(f"distortion must be k1[, k2] or \"auto\", got {word!r}")
+    muted = _Muted()
+    log.addFilter(muted)
+    try:
+        first = detect(image, distortion=(0.0, 0.0), **dict(kw, markers=False))
+    finally:
+        log.removeFilter(muted)
+    r_small = float(np.min(first.class_diameters_m)) / 2 * first.px_per_m
+    fit = distortion_from_box(first.xy_px, first.r_m * first.px_per_m, first.image_shape, r_small)
+    log.info("lens distortion from the box's straight edges: k1 = %.5f +- %.5f (%s)", fit.k1, fit.k1_sd,
+             ", ".join(f"{n} rods on the {e}" for e, n in fit.rods.items()))
+    res = detect(image, distortion=(fit.k1, 0.0), **kw)
+    res.summary["lens"] = {"k1": fit.k1, "k2": 0.0, "source": "box", **fit.summary()}
+    return res
+
+
+def _lens_check(xy_px, r_px, shape, lens, r_small_px: float, info: dict) -> str | None:
+    """A warning when the box's floor and walls, straightened (:func:`imaging.calibrate.
+    distortion_from_box`), put the rods elsewhere than the given ``lens`` does; ``info``
+    (the summary's "lens") gets the box's k1. None where they agree or the photo shows
+    too little of the box to tell."""
+    from imaging.calibrate import distortion_from_box
+    from imaging.lens import LensModel, default_center_norm
+
+    try:
+        fit = distortion_from_box(xy_px, r_px, shape, r_small_px)
+    except ImagingError:
+        return None
+    info.update(box_k1=fit.k1, box_k1_sd=fit.k1_sd, box_rods=fit.rods)
+    shift = float(np.max(np.hypot(*(lens.undistort(xy_px, shape) - LensModel(fit.k1).undistort(xy_px, shape)).T)))
+    c, n = default_center_norm(shape)
+    rho = float(np.max(np.hypot(*((np.asarray(xy_px) - c) / n).T)))
+    noise = fit.k1_sd * rho ** 3 * n  # the fit's uncertainty as a shift of the outermost rod
+    info.update(box_shift_px=shift, box_disagrees=bool(shift > C.LENS_WARN_SHIFT_PX and shift > C.LENS_WARN_SIGMAS
+                                                           * noise))
+    if not info["box_disagrees"]:
+        return None
+    given = "no lens correction" if lens.is_identity else f"the lens correction k1 = {lens.k1:g}, k2 = {lens.k2:g}"
+    return (f"the box's floor and walls are bent in this photo with {given}: they are straight at k1 = "
+            f"{fit.k1:.4f} +- {fit.k1_sd:.4f} ({', '.join(f'{v} rods on the {e}' for e, v in fit.rods.items())}), "
+            f"which puts rods up to {shift:.1f} px elsewhere; set imaging.distortion = \"auto\" (--distortion auto) "
+            f"or [{fit.k1:.4f}, 0], or calibrate the lens with a checkerboard")
 
 
 def _markers(fs, xy, r):

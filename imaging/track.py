@@ -294,7 +294,8 @@ def rods_from_detection(det) -> Rods:
 def rods_from_table(particles_csv, lens_k=(0.0, 0.0), px_per_m: float | None = None) -> Rods:
     """:class:`Rods` from a particles CSV of ``rodshear detect``, with the scale (unless
     ``px_per_m`` is given) and the tilt of its summary (:func:`particles_frame`); the
-    table's markers, in the levelled frame, are turned back onto the screen."""
+    table's markers, in the levelled frame, are turned back onto the screen.
+    ``lens_k`` None: the lens the detection used, from its summary (:func:`particles_lens`)."""
     from imaging.io import csv_rows, semicolon_table
 
     path = Path(particles_csv)
@@ -318,6 +319,8 @@ def rods_from_table(particles_csv, lens_k=(0.0, 0.0), px_per_m: float | None = N
     ppm, tilt = particles_frame(path)
     ids = col("id", 0).astype(int) if "id" in rows[0] else None
     sc = col("size_class", 0).astype(int) if "size_class" in rows[0] else None
+    if lens_k is None:
+        lens_k = particles_lens(path)
     k = tuple(float(v) for v in lens_k) + (0.0,) * (2 - len(lens_k))
     return Rods(xy_px=np.column_stack([col("x_px"), col("y_px")]), r_px=col("r_px"),
                 marker_deg=col("marker_deg") + tilt if "marker_deg" in rows[0] else None, size_class=sc, ids=ids,
@@ -336,6 +339,20 @@ def particles_frame(particles_csv) -> tuple[float | None, float]:
     s = json.loads(summary.read_text())
     ppm = float(s["px_per_m"]) if "px_per_m" in s else float(s["px_per_cm"]) * 100.0 if "px_per_cm" in s else None
     return ppm, float(s.get("tilt_deg", 0.0))
+
+
+def particles_lens(particles_csv) -> tuple[float, float]:
+    """Lens coefficients (k1, k2) the detection that wrote a particles CSV used (given or
+    found from the box, ``distortion = "auto"``), from the ``<stem>.summary.json`` beside it."""
+    import json
+
+    path = Path(particles_csv)
+    summary = path.with_name(path.stem + ".summary.json")
+    lens = json.loads(summary.read_text()).get("lens") if summary.is_file() else None
+    if not lens:
+        raise ImagingError(f"{path} has no record of the lens its detection used ({summary.name} beside it); "
+                           "detect the photo again, or give imaging.distortion as numbers")
+    return float(lens["k1"]), float(lens["k2"])
 
 
 def _read_markers(grey: np.ndarray, xy_px: np.ndarray, r_px: np.ndarray) -> np.ndarray:

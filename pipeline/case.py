@@ -46,6 +46,7 @@ class Field:
     lo_open: bool = False  # lower bound excluded
     choices: tuple[str, ...] | None = None
     lengths: tuple[int, ...] | None = None  # admissible list lengths ("floats")
+    word: str | None = None  # a word that may stand for the list ("floats"); `--set key=auto` gives it too
 
 
 def _f(default, doc, lo=None, hi=None, lo_open=False, optional=False):
@@ -61,8 +62,10 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "px_per_cm": _f(None, "image scale [px/cm]; None = measure from apparatus.width_m", lo=1.0, hi=1000.0, optional=True),
         "diameters_cm": Field([0.5, 0.9], "floats", "nominal rod diameters [cm] (the paper's 0.5 and 0.9 cm)", lo=0.01, hi=100.0),
         "free_sizes": Field(False, "bool", "detect rods of any size instead of snapping to diameters_cm"),
-        "distortion": Field([0.0, 0.0], "floats", "radial lens coefficients k1, k2 (imaging.lens model; k1 < 0 = barrel)", lo=-1.0, hi=1.0,
-                            lengths=(1, 2)),
+        "distortion": Field([0.0, 0.0], "floats", "radial lens coefficients k1, k2 (imaging.lens model; k1 < 0 = barrel), "
+                            "or \"auto\": k1 that straightens the box's floor and walls in the photo before shearing "
+                            "(imaging.calibrate.distortion_from_box; k2 = 0)", lo=-1.0, hi=1.0, lengths=(1, 2),
+                            word="auto"),
         "roi_px": Field(None, "floats", "specimen region x0, y0, x1, y1 [px]; None = find the box interior", optional=True,
                         lengths=(4,)),
         "mirror": Field(False, "bool", "mirror every photo left-right as it is read, for photos in which the lower "
@@ -222,6 +225,8 @@ def _is_number(text: str) -> bool:
 
 
 def _coerce(where: str, value: Any, field: Field) -> Any:
+    if field.word is not None and (value is None or (isinstance(value, str) and value.strip().lower() == field.word)):
+        return field.word  # (parse_override reads a bare `auto` as None)
     if value is None:
         if field.optional:
             return None
@@ -248,7 +253,8 @@ def _coerce(where: str, value: Any, field: Field) -> Any:
             value = [value]  # one number for a list of one
         if not isinstance(value, list):
             hint = f" (write [{value.strip()}])" if isinstance(value, str) and _COMMA_NUMBERS.fullmatch(value) else ""
-            raise ConfigError(f"{where} must be a list of numbers in brackets, e.g. [0.5, 0.9], got {_show(value)}{hint}")
+            alt = f' or "{field.word}"' if field.word else ""
+            raise ConfigError(f"{where} must be a list of numbers in brackets, e.g. [0.5, 0.9]{alt}, got {_show(value)}{hint}")
         if not value:
             raise ConfigError(f"{where} may not be an empty list ({field.doc})")
         if field.lengths and len(value) not in field.lengths:
@@ -478,6 +484,14 @@ def detect_options(imaging: Mapping, box_width_m: float, width_px: int) -> dict:
     return {"px_per_cm": imaging["px_per_cm"], "diameters_cm": imaging["diameters_cm"],
             "free_sizes": imaging["free_sizes"], "distortion": imaging["distortion"],
             "roi_px": photo_roi(imaging, width_px), "box_width_m": box_width_m}
+
+
+def table_lens(imaging: Mapping):
+    """The lens coefficients to read a particle table with, from an [imaging] table: the
+    given ones, or None for ``distortion = "auto"`` (the table's own, as its detection found
+    them: :func:`imaging.track.particles_lens`)."""
+    k = imaging["distortion"]
+    return None if isinstance(k, str) else list(k)[:2]
 
 
 def friction_angles(cfg: Mapping) -> list[float]:

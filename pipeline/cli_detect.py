@@ -28,6 +28,16 @@ def _floats(text: str) -> list[float]:
     return vals
 
 
+def _lens(text: str):
+    """``--distortion``: k1[,k2], or the word auto (found from the box's straight edges)."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        return _floats(text)
+    except argparse.ArgumentTypeError:
+        return text  # refused in one line by _settings
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("photo", help="specimen photo (PNG, JPEG or TIFF; read by content)")
     p.add_argument("-o", "--output", required=True, help="particles CSV to write")
@@ -36,7 +46,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     sizes = p.add_mutually_exclusive_group()
     sizes.add_argument("--diameters-cm", type=_floats, default=None, help="nominal rod diameters [cm], e.g. 0.5,0.9")
     sizes.add_argument("--free-sizes", action="store_true", default=None, help="rods of any size (no nominal list)")
-    p.add_argument("--distortion", type=_floats, default=None, help="radial lens coefficients k1[,k2]")
+    p.add_argument("--distortion", type=_lens, default=None,
+                   help="radial lens coefficients k1[,k2], or auto: k1 that straightens the box's floor and walls")
     p.add_argument("--roi", type=_floats, default=None, help="specimen region x0,y0,x1,y1 [px] (default: found)")
     p.add_argument("--box-width-cm", type=float, default=None, help="inner width of the box [cm] (default 20 or the case file)")
     p.add_argument("--overlay", default=None, help="PNG to draw the fitted circles on")
@@ -53,7 +64,7 @@ def _settings(args) -> dict:
         "px_per_cm": img["px_per_cm"],
         "diameters_cm": list(img["diameters_cm"]),
         "free_sizes": bool(img["free_sizes"]),
-        "distortion": list(img["distortion"]),
+        "distortion": img["distortion"] if isinstance(img["distortion"], str) else list(img["distortion"]),
         "roi_px": img["roi_px"],
         "box_width_m": float(app["width_m"]),
         "mirror": bool(img["mirror"]),
@@ -74,7 +85,9 @@ def _settings(args) -> dict:
         s["box_width_m"] = args.box_width_cm / 100.0
     if s["px_per_cm"] is not None and not s["px_per_cm"] > 0:
         raise ConfigError(f"--px-per-cm must be positive, got {s['px_per_cm']}")
-    if len(s["distortion"]) not in (1, 2):
+    if isinstance(s["distortion"], str) and s["distortion"] != "auto":
+        raise ConfigError(f"--distortion takes k1 or k1,k2 (numbers) or auto, got {s['distortion']!r}")
+    if not isinstance(s["distortion"], str) and len(s["distortion"]) not in (1, 2):
         raise ConfigError(f"--distortion takes k1 or k1,k2, got {len(s['distortion'])} values")
     if s["roi_px"] is not None and len(s["roi_px"]) != 4:
         raise ConfigError(f"--roi takes x0,y0,x1,y1, got {len(s['roi_px'])} values")

@@ -42,7 +42,7 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     from imaging.io import read_image, write_csv_atomic
     from imaging.track import SERIES_COLUMNS, TRACK_COLUMNS, detect_rods, rods_from_table, track_series
-    from pipeline.case import detect_options, load_config
+    from pipeline.case import detect_options, load_config, table_lens
     from pipeline.model_stages import read_particle_table
     from pipeline.track_checks import camera_mask, camera_note, detection_table, lower_half, tracking_notes
 
@@ -68,7 +68,7 @@ def run(args) -> int:
     mirror = img_cfg["mirror"]
     before = read_image(args.before, mirror=mirror)
     if args.particles:
-        rods = rods_from_table(args.particles, lens_k=img_cfg["distortion"],
+        rods = rods_from_table(args.particles, lens_k=table_lens(img_cfg),
                                px_per_m=px_per_cm * 100.0 if px_per_cm is not None else None)
         try:
             table = read_particle_table(args.particles)

@@ -80,7 +80,8 @@ def measure_photos(before: Path, later: list[Path], cfg: dict) -> tuple[dict, li
     img_cfg = cfg["imaging"]
     first = read_image(before, mirror=img_cfg["mirror"])
     rods, det = detect_rods(first, **detect_options(img_cfg, cfg["apparatus"]["width_m"], first.shape[1]))
-    scale = {"px_per_cm": float(det.px_per_m) / 100.0, "scale_source": det.scale_source, "n_rods": len(det)}
+    scale = {"px_per_cm": float(det.px_per_m) / 100.0, "scale_source": det.scale_source, "n_rods": len(det),
+             "lens": det.summary["lens"]}
     table = detection_table(rods, det)
     items = []
     for path in later:
@@ -169,6 +170,14 @@ def init_case(folder, overrides=(), measure: bool = True, force: bool = False) -
         note = (f"# px_per_cm: measured from the {scale['scale_source']} in {photos[0].name}: "
                 f"{scale['px_per_cm']:.3f} px/cm; give it here if known better, and the lens's `distortion`")
         given.setdefault("imaging", {})
+    lens = scale.get("lens") or {}
+    if lens.get("box_disagrees") and "distortion" not in given.get("imaging", {}):
+        # the photo's lens bends the box: found again from the box by every run
+        given.setdefault("imaging", {})["distortion"] = "auto"
+        note = ((note + "\n") if note else "") + (
+            f"# distortion: the box's floor and walls in {photos[0].name} are straight at k1 = {lens['box_k1']:.4f} "
+            f"+- {lens['box_k1_sd']:.4f} (k2 = 0), bent without a lens correction; \"auto\" finds k1 so in every "
+            "run (a checkerboard calibration of the lens is better: give its [k1, k2] here)")
     for section in SCHEMA:
         if section == "photos" or section not in given:
             continue

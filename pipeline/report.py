@@ -179,6 +179,10 @@ def summary_rows(*, detection: dict | None = None, particles: dict | None = None
         if "px_per_cm" in d:
             src = f" ({d['scale_source']})" if d.get("scale_source") else ""
             rows.append(("image scale", f"{d['px_per_cm']:.2f} px/cm{src}"))
+        if d.get("lens"):
+            from imaging.detect import lens_text
+
+            rows.append(("lens distortion", lens_text(d["lens"])))
         if "n_markers" in d:
             rows.append(("markers read", f"{d['n_markers']} of {d.get('n_rods', '?')}"))
         g = d.get("neighbour_gaps") or {}

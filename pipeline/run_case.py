@@ -37,7 +37,7 @@ from imaging.errors import ImagingError
 from imaging.io import near_names
 from pipeline import compare as cmp
 from pipeline.case import (DETECT_KEYS, SETTLE_KEYS, TRACK_KEYS, case_path, detect_options, friction_angles,
-                           load_config, resolve_threads, stage_settings, usable_cores)
+                           load_config, resolve_threads, stage_settings, table_lens, usable_cores)
 from pipeline.errors import ConfigError
 from pipeline.stages import StageResult, hold_folder, output_folder, run_stage
 from pipeline.track_checks import camera_mask, camera_note, lower_half, tracking_notes
@@ -493,7 +493,7 @@ def _track(photo_before: Path, photos: list[Path], during: list[dict], particles
             raise ImagingError(f"photo {p.name} is {img.shape[1]}x{img.shape[0]} px but the photo before shearing is "
                                f"{before.shape[1]}x{before.shape[0]} px; use photos from the same camera set-up")
         afters.append(img)
-    rods = rods_from_table(particles, lens_k=cfg["imaging"]["distortion"][:2])
+    rods = rods_from_table(particles, lens_k=table_lens(cfg["imaging"]))
     fixed = camera_mask(cfg, before.shape, rods)
     results = track_series(before, afters, rods, fixed_mask=fixed)
     photos_info = []

@@ -214,6 +214,21 @@ def _detect_option(option, value):
     return build
 
 
+def _detect_auto_lens_without_floor(tmp):
+    """A photo of the specimen's upper rows only: no floor to straighten."""
+    from imaging.packing import bidisperse_packing
+    from imaging.render import RenderOptions, render_specimen
+
+    pk = bidisperse_packing(width_m=0.10, height_m=0.06, rng=np.random.default_rng(3))
+    rr = render_specimen(pk.xy_m, pk.r_m, np.zeros(len(pk.r_m)), box_width_m=0.10, rng=1,
+                         options=RenderOptions(px_per_cm=30.0))
+    photo = tmp / "top.png"
+    write_image_atomic(photo, rr.image[: int(rr.truth["y_px"].min()) + 75])
+    out = tmp / "p.csv"
+    return ["detect", str(photo), "-o", str(out), "--px-per-cm", "30", "--box-width-cm", "10", "--distortion",
+            "auto"], [out]
+
+
 def _detect_misspelt(given):
     def build(tmp):
         _photo(tmp / "IMG_0001.JPG")
@@ -363,6 +378,13 @@ CASES = {
     # command-line options and tables
     "detect_roi_length": (_detect_option("--roi", "1,2,3"), "--roi takes x0,y0,x1,y1, got 3 values"),
     "detect_distortion_length": (_detect_option("--distortion", "0.1,0.2,0.3"), "--distortion takes k1 or k1,k2"),
+    "detect_distortion_word": (_detect_option("--distortion", "automatic"),
+                               "--distortion takes k1 or k1,k2 (numbers) or auto, got 'automatic'"),
+    "detect_auto_lens_no_floor": (_detect_auto_lens_without_floor,
+                                  "the lens distortion cannot be found from this photo: fewer than 8 rods line up on "
+                                  "the box's floor; give the lens as numbers"),
+    "run_distortion_word": (_run_case('[photos]\nbefore = "before.png"\n[imaging]\ndistortion = "automatic"\n'),
+                            'imaging.distortion must be a list of numbers in brackets, e.g. [0.5, 0.9] or "auto"'),
     "detect_negative_scale": (_detect_option("--px-per-cm", "-3"), "--px-per-cm must be positive"),
     "track_not_particles": (_track_input("not_particles"), "is not a particles CSV"),
     "track_no_later_photo": (_track_input("no_after"), "no later photo"),

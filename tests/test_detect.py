@@ -389,3 +389,37 @@ def test_a_photo_that_cuts_through_the_specimen_is_warned_about(photo30):
     # a rod mostly outside leaves nothing to count: measured 29 of the 76 lost
     n_said = int(said[0].split("about ")[1].split(" rods")[0])
     assert 10 <= n_said <= len(x) - len(cut), (n_said, len(x) - len(cut))
+
+
+def test_auto_lens_places_the_rods_as_the_true_lens_does(photo30, packing):
+    """distortion="auto" on a photo of the renderer's barrel lens (k1 = -0.02), given only
+    the scale: the lens is found from the box (summary), and the rods' physical positions
+    are as close to the truth as with the true lens given (0.2 px median, 0.5 px at most)."""
+    truth = np.column_stack([photo30.truth["x_m"], photo30.truth["y_m"]])
+    res = detect(photo30.image, px_per_cm=30.0, distortion="auto")
+    lens = res.summary["lens"]
+    assert lens["source"] == "box" and res.lens_k == (lens["k1"], 0.0)
+    assert abs(lens["k1"] - photo30.lens.k1) <= max(3.0 * lens["k1_sd"], 2e-4)
+    assert not any("lens" in w for w in res.summary["warnings"])
+    d, _ = cKDTree(truth).query(res.xy_m)
+    px = 1.0 / photo30.px_per_m
+    assert len(res) == len(truth) and np.median(d) < 0.2 * px and d.max() < 0.5 * px
+    with pytest.raises(ImagingError, match='distortion must be k1\\[, k2\\] or "auto", got \'automatic\''):
+        detect(photo30.image, px_per_cm=30.0, distortion="automatic")
+
+
+def test_a_lens_the_box_contradicts_is_warned_about(photo30, caplog):
+    """Without lens correction the floor and walls of the photo above are bent: the warning
+    gives the k1 that straightens them and how to use it; the true lens draws no warning."""
+    with caplog.at_level(logging.WARNING, logger="imaging.detect"):
+        res = detect(photo30.image, px_per_cm=30.0, distortion=(0.0, 0.0))
+    lens_warnings = [w for w in res.summary["warnings"] if "floor and walls" in w]
+    assert len(lens_warnings) == 1 and lens_warnings[0] in caplog.text
+    m = re.search(r"with no lens correction: they are straight at k1 = (-?[0-9.]+) \+- ([0-9.]+) \(\d+ rods on the "
+                  r"floor, .*\), which puts rods up to ([0-9.]+) px elsewhere; set imaging.distortion = \"auto\"",
+                  lens_warnings[0])
+    assert m, lens_warnings[0]
+    assert abs(float(m[1]) + 0.02) < 3 * float(m[2]) + 1e-4 and float(m[3]) > 2.0
+    good = detect(photo30.image, px_per_cm=30.0, distortion=photo30.lens.k)
+    assert not any("floor and walls" in w for w in good.summary["warnings"])
+    assert good.summary["lens"]["source"] == "given" and "box_k1" in good.summary["lens"]

@@ -39,6 +39,10 @@ def test_init_writes_a_case_file_that_waits_for_the_shear_displacements(photos, 
     for name, x in SAMPLE_X.items():
         assert 0.95 * x < moved[name] <= 1.001 * x, (name, moved[name])
     assert "measured from the box width 20.00 cm" in text and "px_per_cm =" not in text
+    # the sample's lens (the renderer's k1 = -0.02) bends the box's edges: found by each run
+    m = re.search(r"# distortion: the box's floor and walls in before.jpg are straight at k1 = (-0\.\d+) \+- "
+                  r"(0\.\d+) \(k2 = 0\), bent without a lens correction;.*\ndistortion = \"auto\"\n", text)
+    assert m and abs(float(m[1]) + 0.02) <= 3 * float(m[2]) + 2e-4, text
     # x_m is not guessed: the run refuses the file until it is filled in
     with pytest.raises(ConfigError, match=r"photos.during\[0\] \(x020.jpg\) has x_m = nan: fill in"):
         load_config(photos / "case.toml")
@@ -52,6 +56,7 @@ def test_init_writes_a_case_file_that_waits_for_the_shear_displacements(photos, 
     assert cfg["photos"]["before"] == "before.jpg"
     assert [(d["file"], d["x_m"]) for d in cfg["photos"]["during"]] == list(SAMPLE_X.items())
     assert cfg["imaging"]["px_per_cm"] is None          # measured again by each run, as here
+    assert cfg["imaging"]["distortion"] == "auto"
 
     # an existing case file stays unless --force; a given key is written and used
     assert main(["init", str(photos)]) == 2

@@ -6,8 +6,10 @@ the model's; the tracked motions are checked against the renderer's ground truth
 
 from __future__ import annotations
 
+import csv
 import html.parser
 import json
+import re
 
 import cv2
 import numpy as np
@@ -119,6 +121,9 @@ def test_figures_report_and_comparison(ran):
         in " ".join(text.split())
     assert "rod–box: k_n / k_s / η_n / η_s / φ 9.00 × 10⁹ Pa / 3.00 × 10⁸ Pa / 7.90 × 10⁴ Pa·s / 1.40 × 10⁴ Pa·s / 12.0°" \
         in " ".join(text.split())
+    # the lens the case gives (the renderer's k1 = -0.02), and where the box's edges put it
+    assert re.search(r"lens distortion k1 = -0\.02, k2 = 0 given \(the box's edges are straightest at k1 = "
+                     r"-0\.0[12]\d+ \+- 0\.00\d+\)", " ".join(text.split()))
     metrics = _csv(ran / "compare" / "metrics.csv")
     assert set(metrics["region"]) == {"all", "lower", "shear", "upper"}
     allrows = metrics[metrics["region"] == "all"]
@@ -394,3 +399,34 @@ def test_a_photo_whose_scale_changed_is_warned_about(case, ran, tmp_path, capsys
                  str(case / "case.toml"), "--particles", str(ran / "detect" / "particles.csv"), "--quiet"]) == 0
     said = [ln for ln in capsys.readouterr().out.splitlines() if "distances between the lower half's rods" in ln]
     assert len(said) == 1 and said[0].startswith("warning: photo zoomed_x040.png:")
+
+
+def test_a_case_with_the_lens_found_from_the_box_tracks_with_it(case, tmp_path):
+    """imaging.distortion = "auto": the run's detection finds the lens from the box and its
+    tracking reads the rods with that lens; the tracked displacements [m] agree with those
+    of the case's own (renderer's) lens to a hundredth of a pixel."""
+    from imaging.io import read_image
+    from pipeline.case import load_config
+    from pipeline.run_case import _detect, _track
+
+    tracks = {}
+    for name, overrides in (("given", []), ("auto", ["imaging.distortion=auto"])):
+        cfg = load_config(case / "case.toml", overrides)
+        folder = tmp_path / name
+        folder.mkdir()
+        summary = _detect(read_image(case / cfg["photos"]["before"]), cfg, folder)
+        assert summary["lens"]["source"] == ("box" if name == "auto" else "given")
+        during = cfg["photos"]["during"][-1:]
+        _track(case / cfg["photos"]["before"], [case / d["file"] for d in during], during, folder / "particles.csv",
+               cfg, folder)
+        with open(folder / "tracks_x040.csv", newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        tracks[name] = {int(r["id"]): (float(r["dx_m"]), float(r["dy_m"])) for r in rows if r["status"] == "ok"}
+        if name == "auto":
+            given_k = load_config(case / "case.toml")["imaging"]["distortion"][0]
+            assert abs(summary["lens"]["k1"] - given_k) <= max(3 * summary["lens"]["k1_sd"], 2e-4)
+    both = sorted(set(tracks["given"]) & set(tracks["auto"]))
+    assert len(both) >= 0.99 * len(tracks["given"]) > 50
+    diff = np.array([np.subtract(tracks["auto"][i], tracks["given"][i]) for i in both])
+    px = 1.0 / (40.0 * 100.0)
+    assert np.median(np.abs(diff)) < 0.01 * px and np.abs(diff).max() < 0.1 * px

@@ -534,3 +534,46 @@ def test_a_particle_table_saved_by_a_spreadsheet_keeps_its_ids(tmp_path):
     path.write_text("id;x_px;y_px;r_px\n7;10,0;20,0;5,0\n")
     with pytest.raises(ImagingError, match="is separated by semicolons"):
         rods_from_table(path)
+
+
+def test_tracks_use_the_lens_the_detection_found(pair30, tmp_path, capsys):
+    """`rodshear detect --distortion auto`, then `rodshear track --particles` with
+    imaging.distortion = "auto": the rods are read with the lens the detection found (its
+    summary), and the displacements in metres agree with those of the renderer's lens given."""
+    import json
+
+    from imaging.track import rods_from_table
+    from pipeline.cli import main
+
+    pair, _rods, _ = pair30
+    k = pair.before.lens.k
+    assert k[0] != 0.0
+    b, a = tmp_path / "before.png", tmp_path / "after.png"
+    pair.before.write(b)
+    pair.after.write(a)
+    runs = {}
+    for name, lens in (("auto", "auto"), ("given", f"[{k[0]!r}, {k[1]!r}]")):
+        table = tmp_path / f"p_{name}.csv"
+        flag = "auto" if name == "auto" else f"{k[0]!r},{k[1]!r}"
+        assert main(["detect", str(b), "-o", str(table), "--px-per-cm", "30", f"--distortion={flag}"]) == 0
+        out = tmp_path / f"t_{name}.csv"
+        assert main(["track", str(b), str(a), "--particles", str(table), "--px-per-cm", "30", "--set",
+                     f"imaging.distortion={lens}", "-o", str(out), "--quiet"]) == 0
+        with open(out, newline="") as fh:
+            runs[name] = {int(r["id"]): (float(r["dx_m"]), float(r["dy_m"])) for r in csv.DictReader(fh)
+                          if r["status"] == "ok"}
+    found = json.loads((tmp_path / "p_auto.summary.json").read_text())["lens"]
+    assert found["source"] == "box" and rods_from_table(tmp_path / "p_auto.csv", lens_k=None).lens_k == (
+        found["k1"], 0.0)
+    both = sorted(set(runs["auto"]) & set(runs["given"]))
+    assert len(both) >= 0.99 * len(runs["given"])
+    diff = np.array([np.subtract(runs["auto"][i], runs["given"][i]) for i in both])
+    ppm = pair.before.px_per_m
+    assert np.median(np.abs(diff)) < 0.01 / ppm and np.abs(diff).max() < 0.1 / ppm
+    # a table with no record of its lens is refused in one line
+    (tmp_path / "p_auto.summary.json").unlink()
+    capsys.readouterr()
+    assert main(["track", str(b), str(a), "--particles", str(tmp_path / "p_auto.csv"), "--px-per-cm", "30", "--set",
+                 "imaging.distortion=auto", "-o", str(tmp_path / "t.csv"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "has no record of the lens its detection used" in err
