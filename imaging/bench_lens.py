@@ -1,6 +1,6 @@
 """Benchmark of the lens found from the box (``distortion = "auto"``) on rendered photos.
 
-    python -m imaging.bench_lens [--scales 30,40,60] [--k1 -0.05,-0.02,0,0.015] [--seed 0]
+    python -m imaging.bench_lens [--scales 30,40,60] [--k1=-0.05,-0.02,0,0.015] [--seed 0]
 
 For each scale and lens coefficient a settled bidisperse packing of a 20 x 10 cm specimen
 (563 rods) is rendered with the renderer's default camera (blur, vignetting, illumination
@@ -28,6 +28,7 @@ def _positions(res, truth_xy_m, px_per_m):
 
 def run(px_per_cm: float, k1: float, seed: int = 0) -> dict:
     from imaging.detect import detect
+    from imaging.errors import ImagingError
     from imaging.packing import bidisperse_packing
     from imaging.render import RenderOptions, render_specimen
 
@@ -40,7 +41,11 @@ def run(px_per_cm: float, k1: float, seed: int = 0) -> dict:
     out = {"px_per_cm": px_per_cm, "k1": k1, "rods": len(truth)}
     for name, lens in (("given", (k1, 0.0)), ("auto", "auto"), ("none", (0.0, 0.0))):
         t0 = time.perf_counter()
-        res = detect(rr.image, px_per_cm=px_per_cm, distortion=lens)
+        try:
+            res = detect(rr.image, px_per_cm=px_per_cm, distortion=lens)
+        except ImagingError as exc:  # a strong lens left uncorrected presses the rods together
+            out[name] = {"error": str(exc)}
+            continue
         out[name] = {"s": time.perf_counter() - t0, "found": len(res),
                      "median_px": 0.0, "max_px": 0.0, "lens": res.summary["lens"]}
         out[name]["median_px"], out[name]["max_px"] = _positions(res, truth, rr.px_per_m)
@@ -48,9 +53,12 @@ def run(px_per_cm: float, k1: float, seed: int = 0) -> dict:
 
 
 def _fmt(r: dict) -> str:
+    if "error" in r["auto"]:
+        return f"{r['px_per_cm']:4g} px/cm  k1 {r['k1']:+.3f}: auto refused: {r['auto']['error']}"
     lens = r["auto"]["lens"]
     rods = "/".join(str(v) for v in lens["rods"].values())
-    cols = "  ".join(f"{w} {r[w]['median_px']:.3f}/{r[w]['max_px']:.2f} px {r[w]['s']:.1f} s"
+    cols = "  ".join(f"{w} refused ({r[w]['error'][:40]}...)" if "error" in r[w] else
+                     f"{w} {r[w]['median_px']:.3f}/{r[w]['max_px']:.2f} px {r[w]['s']:.1f} s"
                      for w in ("given", "auto", "none"))
     return (f"{r['px_per_cm']:4g} px/cm  k1 {r['k1']:+.3f}: found {lens['k1']:+.5f} +- {lens['k1_sd']:.5f} "
             f"(error {lens['k1'] - r['k1']:+.5f}; rods floor/left/right {rods})  centres median/max: {cols}")

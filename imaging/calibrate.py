@@ -161,10 +161,21 @@ def calibrate_lens_checkerboard(images: Sequence[np.ndarray], pattern: tuple[int
 #: A rod counts as touching a wall when its outline lies within this fraction of the
 #: smallest rod radius of the wall's line (the last of the tightening steps below).
 BOX_LENS_TOLS = (0.5, 0.2, 0.1, 0.05)
+#: The floor's rods must line up within this band at least (a photo without the floor in it
+#: leaves a ragged lowest row that lines up only in the wider bands); the last, tighter one
+#: is used where enough rods stay in it.
+BOX_LENS_REQUIRED_TOL = 0.1
+#: ... and spread over at least this fraction of the rods' width (chance rods of a ragged row
+#: that line up cluster), and the lowest rod of at least BOX_LENS_MIN_FLOOR_STRETCHES of the
+#: stretches of the floor (4 large radii wide) must be among them: on a floor nearly every one
+#: is, in a ragged lowest row (the floor out of view) a few
+BOX_LENS_MIN_FLOOR_SPAN = 0.6
+BOX_LENS_MIN_FLOOR_STRETCHES = 0.6
 #: Fewest rods on the floor for a lens fit from the box; a wall needs BOX_LENS_MIN_WALL.
 BOX_LENS_MIN_FLOOR = 8
 BOX_LENS_MIN_WALL = 4
-#: k1 is searched in [-BOX_LENS_K_MAX, BOX_LENS_K_MAX] (the model folds over beyond ~ -1/3)
+#: k1 is searched in [-BOX_LENS_K_MAX, BOX_LENS_K_MAX]; a k1 whose inverse folds over at the
+#: rods (below -4/27 / r_d^2, r_d their largest normalised radius in the photo) counts as no fit
 BOX_LENS_K_MAX = 0.25
 #: Edges of the box a lens fit can use: (name, axis of the extreme point, side):
 #: the floor is the largest y + r (y down), the walls the smallest x - r and largest x + r.
@@ -199,6 +210,14 @@ class BoxLensFit:
         return {"k1": self.k1, "k1_sd": self.k1_sd, "rods": dict(self.rods), "rms_px": self.rms_px,
                 "rms_px_uncorrected": self.rms_px_at_zero}
 
+    def rods_text(self) -> str:
+        return rods_text(self.rods)
+
+
+def rods_text(rods: dict) -> str:
+    """The rods a lens fit from the box rests on, in words ("33 rods on the floor, ...")."""
+    return ", ".join(f"{n} rods on the {edge}" for edge, n in rods.items())
+
 
 def _edge_points(k1, xy_px, r_px, center, norm, axis, side):
     """Extreme points of the rods' outlines along ``axis`` in the frame undistorted with k1:
@@ -224,8 +243,9 @@ def distortion_from_box(xy_px: np.ndarray, r_px: np.ndarray, shape, r_small_px: 
     of the rods against each wall on another; barrel or pincushion distortion bows them.
     The rods touching each edge are picked in the frame of the current estimate (the
     outermost rod of each stretch, then every rod within a tightening band,
-    :data:`BOX_LENS_TOLS`, of the edge's straight line), and k1 minimises the scatter of
-    their outline points about straight lines (any tilt).
+    :data:`BOX_LENS_TOLS`, of the edge's straight line; the floor's rods must line up within
+    :data:`BOX_LENS_REQUIRED_TOL` at least), and k1 minimises the scatter of their outline
+    points about straight lines (any tilt).
 
     Parameters
     ----------
@@ -245,6 +265,7 @@ def distortion_from_box(xy_px: np.ndarray, r_px: np.ndarray, shape, r_small_px: 
         Too few rods on the floor (a photo without the box's floor in it).
     """
     from scipy.optimize import minimize_scalar
+    from scipy.stats import theilslopes
 
     xy_px = np.asarray(xy_px, float)
     r_px = np.asarray(r_px, float)
@@ -258,7 +279,10 @@ def distortion_from_box(xy_px: np.ndarray, r_px: np.ndarray, shape, r_small_px: 
         for name, axis, side in BOX_EDGES:
             if name in sets:
                 idx = sets[name]
-                tot += _line_sse(*_edge_points(k, xy_px[idx], r_px[idx], center, norm, axis, side))[0]
+                try:
+                    tot += _line_sse(*_edge_points(k, xy_px[idx], r_px[idx], center, norm, axis, side))[0]
+                except ImagingError:  # this k1 folds the photo over at these rods: not a lens
+                    return math.inf
         return tot
 
     for step, tol in enumerate(BOX_LENS_TOLS):
@@ -267,29 +291,51 @@ def distortion_from_box(xy_px: np.ndarray, r_px: np.ndarray, shape, r_small_px: 
             for name, axis, side in BOX_EDGES:
                 o, e = _edge_points(k1, xy_px, r_px, center, norm, axis, side)
                 if step == 0 and _round == 0:
-                    # the outermost rod of each stretch of the edge starts the line
+                    # the outermost rod of each stretch of the edge starts the line, robustly
+                    # (Theil-Sen: a stretch whose outermost rod stands off the edge does not tilt it)
                     bins = np.floor((o - o.min()) / bin_w).astype(int)
                     start = [np.flatnonzero(bins == b)[np.argmax(side * e[bins == b])] for b in np.unique(bins)]
+                    if len(start) < 3:
+                        continue
+                    slope, icpt, _lo, _hi = theilslopes(e[start], o[start])
+                    coef = (icpt, slope)
                 else:
                     start = sets.get(name, [])
-                if len(start) < 3:
-                    continue
-                _, coef = _line_sse(o[start], e[start])
+                    if len(start) < 3:
+                        continue
+                    _, coef = _line_sse(o[start], e[start])
                 dev = side * (e - (coef[0] + coef[1] * o))   # > 0 beyond the line
                 idx = np.flatnonzero(np.abs(dev) <= tol * r_small_px)
-                if len(idx) >= (BOX_LENS_MIN_FLOOR if name == "floor" else BOX_LENS_MIN_WALL):
+                if name == "floor":
+                    if len(idx) >= BOX_LENS_MIN_FLOOR and np.ptp(o[idx]) >= BOX_LENS_MIN_FLOOR_SPAN * np.ptp(o):
+                        new[name] = idx
+                elif len(idx) >= BOX_LENS_MIN_WALL:
                     new[name] = idx
             if "floor" not in new:
-                raise ImagingError(f"the lens distortion cannot be found from this photo: fewer than "
-                                   f"{BOX_LENS_MIN_FLOOR} rods line up on the box's floor; give the lens as numbers, "
-                                   "imaging.distortion = [k1, k2] (--distortion k1,k2), from a checkerboard "
-                                   "calibration (imaging.calibrate.calibrate_lens_checkerboard)")
+                if tol >= BOX_LENS_REQUIRED_TOL:
+                    raise ImagingError(f"the lens distortion cannot be found from this photo: fewer than "
+                                       f"{BOX_LENS_MIN_FLOOR} rods line up on the box's floor (across "
+                                       f"{BOX_LENS_MIN_FLOOR_SPAN:.0%} of the specimen's width); give the lens as "
+                                       "numbers, imaging.distortion = [k1, k2] (--distortion k1,k2), from a "
+                                       "checkerboard calibration (imaging.calibrate.calibrate_lens_checkerboard)")
+                break  # the tightest band leaves too few: the fit of the one before stands
             same = new.keys() == sets.keys() and all(np.array_equal(new[n], sets[n]) for n in new)
             sets = new
             k1 = float(minimize_scalar(lambda k: sse(k, sets), bounds=(-BOX_LENS_K_MAX, BOX_LENS_K_MAX),
                                        method="bounded", options={"xatol": 1e-7}).x)
             if same:
                 break
+        if "floor" not in new:
+            break
+    o, e = _edge_points(k1, xy_px, r_px, center, norm, 1, +1)
+    stretches = np.floor((o - o.min()) / bin_w).astype(int)
+    lowest = {int(np.flatnonzero(stretches == b)[np.argmax(e[stretches == b])]) for b in np.unique(stretches)}
+    on_floor = len(lowest & set(sets["floor"].tolist())) / len(lowest)
+    if on_floor < BOX_LENS_MIN_FLOOR_STRETCHES:
+        raise ImagingError(f"the lens distortion cannot be found from this photo: the lowest rods line up on no floor "
+                           f"(only {on_floor:.0%} of the stretches' lowest rods do); give the lens as numbers, "
+                           "imaging.distortion = [k1, k2] (--distortion k1,k2), from a checkerboard calibration "
+                           "(imaging.calibrate.calibrate_lens_checkerboard)")
     n = sum(len(v) for v in sets.values())
     dof = max(n - 2 * len(sets) - 1, 1)
     s_min = sse(k1, sets)

@@ -688,9 +688,11 @@ def _jsonable(obj):
 
 def lens_text(lens: dict) -> str:
     """The lens of a detection (its summary's "lens") in words."""
+    from imaging.calibrate import rods_text
+
     if lens.get("source") == "box":
-        rods = ", ".join(f"{v} rods on the {e}" for e, v in lens["rods"].items())
-        return (f"k1 = {lens['k1']:.5f} +- {lens['k1_sd']:.5f} found by straightening the box's edges ({rods}; "
+        return (f"k1 = {lens['k1']:.5f} +- {lens['k1_sd']:.5f} found by straightening the box's edges "
+                f"({rods_text(lens['rods'])}; "
                 f"outline scatter {lens['rms_px']:.3f} px, {lens['rms_px_uncorrected']:.3f} px uncorrected)")
     text = f"k1 = {lens['k1']:g}, k2 = {lens['k2']:g} given"
     if "box_k1" in lens:
@@ -1085,6 +1087,7 @@ def detect(
     box_width_m: float = 0.20,
     channel: str = "auto",
     markers: bool = True,
+    _quiet: bool = False,
 ) -> DetectionResult:
     """Find every rod of a specimen photo.
 
@@ -1114,6 +1117,9 @@ def detect(
         Grey channel, see :func:`face_image`.
     markers : bool
         Read the marker angles.
+    _quiet : bool
+        Internal detections (the first pass of ``"auto"``, tracking's scale check): no
+        lens check and no warnings logged (they stay in the summary).
 
     Returns
     -------
@@ -1344,7 +1350,8 @@ def detect(
     xy, r_px, r_fit, xy_m, r_m, r_m_meas, cls, mdeg, msnr, q, inl, rms = (a[order] for a in arrays)
     gaps = _neighbour_gaps(xy_m, r_m, px_per_m)
     warnings = []
-    if nominal and px_per_cm is not None:
+    if nominal and px_per_cm is not None and not _quiet:
+        # (not in the first pass of "auto": a strong lens left uncorrected presses the rods together)
         warnings.append(_check_overlaps(gaps, xy_m, r_m, px_per_m))
     unfitted = _unfitted_faces(fs, xy, r_px, r_small, r_max)
     if len(unfitted):
@@ -1363,10 +1370,11 @@ def detect(
         warnings.append(f"the photo cuts through the specimen: about {sum(edge_cut.values())} rods are cut by its "
                         f"edges ({sides}) and left out, so a model built from it misses them; photograph the whole box")
     lens_info = {"k1": k[0], "k2": k[1], "source": "given"}
-    warnings.append(_lens_check(xy, r_m * px_per_m, grey.shape, lens, float(np.min(class_d_m)) / 2 * px_per_m,
-                                lens_info))
+    if not _quiet:
+        warnings.append(_lens_check(xy, r_m * px_per_m, grey.shape, lens,
+                                    float(np.min(class_d_m)) / 2 * px_per_m, lens_info))
     warnings = [w for w in warnings if w]
-    for w in warnings:
+    for w in warnings if not _quiet else ():
         log.warning("%s", w)
     n_cls = len(class_d_m)
     counts = [int(np.sum(cls == c)) for c in range(n_cls)]
@@ -1399,11 +1407,6 @@ def detect(
     )
 
 
-class _Muted(logging.Filter):
-    def filter(self, record):
-        return False
-
-
 def _detect_with_box_lens(image, word: str, **kw) -> DetectionResult:
     """:func:`detect` with ``distortion="auto"``: a first detection without lens correction
     (its warnings not logged), k1 from the box's straight edges, then the detection with it."""
@@ -1411,17 +1414,15 @@ def _detect_with_box_lens(image, word: str, **kw) -> DetectionResult:
 
     if word.strip().lower() != "auto":
         raise ImagingError(f"distortion must be k1[, k2] or \"auto\", got {word!r}")
-    muted = _Muted()
-    log.addFilter(muted)
-    try:
-        first = detect(image, distortion=(0.0, 0.0), **dict(kw, markers=False))
-    finally:
-        log.removeFilter(muted)
+    first = detect(image, distortion=(0.0, 0.0), _quiet=True, **dict(kw, markers=False))
     r_small = float(np.min(first.class_diameters_m)) / 2 * first.px_per_m
     fit = distortion_from_box(first.xy_px, first.r_m * first.px_per_m, first.image_shape, r_small)
     log.info("lens distortion from the box's straight edges: k1 = %.5f +- %.5f (%s)", fit.k1, fit.k1_sd,
-             ", ".join(f"{n} rods on the {e}" for e, n in fit.rods.items()))
-    res = detect(image, distortion=(fit.k1, 0.0), **kw)
+             fit.rods_text())
+    # (the box's fit needs no second check against itself)
+    res = detect(image, distortion=(fit.k1, 0.0), _quiet=True, **kw)
+    for w in res.summary["warnings"]:
+        log.warning("%s", w)
     res.summary["lens"] = {"k1": fit.k1, "k2": 0.0, "source": "box", **fit.summary()}
     return res
 
@@ -1449,7 +1450,7 @@ def _lens_check(xy_px, r_px, shape, lens, r_small_px: float, info: dict) -> str 
         return None
     given = "no lens correction" if lens.is_identity else f"the lens correction k1 = {lens.k1:g}, k2 = {lens.k2:g}"
     return (f"the box's floor and walls are bent in this photo with {given}: they are straight at k1 = "
-            f"{fit.k1:.4f} +- {fit.k1_sd:.4f} ({', '.join(f'{v} rods on the {e}' for e, v in fit.rods.items())}), "
+            f"{fit.k1:.4f} +- {fit.k1_sd:.4f} ({fit.rods_text()}), "
             f"which puts rods up to {shift:.1f} px elsewhere; set imaging.distortion = \"auto\" (--distortion auto) "
             f"or [{fit.k1:.4f}, 0], or calibrate the lens with a checkerboard")
 

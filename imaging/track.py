@@ -322,6 +322,14 @@ def rods_from_table(particles_csv, lens_k=(0.0, 0.0), px_per_m: float | None = N
     if lens_k is None:
         lens_k = particles_lens(path)
     k = tuple(float(v) for v in lens_k) + (0.0,) * (2 - len(lens_k))
+    try:
+        used = particles_lens(path)
+    except ImagingError:  # a table of an older detection, or by hand: no lens recorded
+        used = None
+    if used is not None and not np.allclose(used, k[:2], rtol=0.0, atol=1e-12):
+        log.warning("%s was detected with the lens k1 = %g, k2 = %g, but is read with k1 = %g, k2 = %g: its rods' "
+                    "positions in the later photos are then found in another frame; give the detection's "
+                    "imaging.distortion (\"auto\" if it found the lens)", path.name, used[0], used[1], k[0], k[1])
     return Rods(xy_px=np.column_stack([col("x_px"), col("y_px")]), r_px=col("r_px"),
                 marker_deg=col("marker_deg") + tilt if "marker_deg" in rows[0] else None, size_class=sc, ids=ids,
                 px_per_m=px_per_m if px_per_m is not None else ppm, lens_k=k[:2], tilt_deg=tilt)
@@ -1883,8 +1891,8 @@ def _check_scale(before, after, rods: Rods, res: TrackResult) -> None:
 
     n_ok = int(res.linked.sum())
     try:
-        d0 = detect(before, free_sizes=True, diameters_cm=None, markers=False)
-        d1 = detect(after, free_sizes=True, diameters_cm=None, markers=False)
+        d0 = detect(before, free_sizes=True, diameters_cm=None, markers=False, _quiet=True)
+        d1 = detect(after, free_sizes=True, diameters_cm=None, markers=False, _quiet=True)
         ratio = float(np.median(d1.r_px) / np.median(d0.r_px))
     except ImagingError:
         ratio = float("nan")

@@ -46,7 +46,8 @@ class Field:
     lo_open: bool = False  # lower bound excluded
     choices: tuple[str, ...] | None = None
     lengths: tuple[int, ...] | None = None  # admissible list lengths ("floats")
-    word: str | None = None  # a word that may stand for the list ("floats"); `--set key=auto` gives it too
+    word: str | None = None  # a word that may stand for the list ("floats"): "auto"
+    example: str | None = None  # a value to show in an error ("floats")
 
 
 def _f(default, doc, lo=None, hi=None, lo_open=False, optional=False):
@@ -65,7 +66,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "distortion": Field([0.0, 0.0], "floats", "radial lens coefficients k1, k2 (imaging.lens model; k1 < 0 = barrel), "
                             "or \"auto\": k1 that straightens the box's floor and walls in the photo before shearing "
                             "(imaging.calibrate.distortion_from_box; k2 = 0)", lo=-1.0, hi=1.0, lengths=(1, 2),
-                            word="auto"),
+                            word="auto", example="[-0.02, 0]"),
         "roi_px": Field(None, "floats", "specimen region x0, y0, x1, y1 [px]; None = find the box interior", optional=True,
                         lengths=(4,)),
         "mirror": Field(False, "bool", "mirror every photo left-right as it is read, for photos in which the lower "
@@ -225,8 +226,11 @@ def _is_number(text: str) -> bool:
 
 
 def _coerce(where: str, value: Any, field: Field) -> Any:
-    if field.word is not None and (value is None or (isinstance(value, str) and value.strip().lower() == field.word)):
-        return field.word  # (parse_override reads a bare `auto` as None)
+    if isinstance(value, str) and value.strip().lower() == "auto":
+        if field.word == "auto":
+            return field.word
+        if field.optional:
+            return None  # an optional key's "auto": measured or chosen by the toolkit
     if value is None:
         if field.optional:
             return None
@@ -253,8 +257,9 @@ def _coerce(where: str, value: Any, field: Field) -> Any:
             value = [value]  # one number for a list of one
         if not isinstance(value, list):
             hint = f" (write [{value.strip()}])" if isinstance(value, str) and _COMMA_NUMBERS.fullmatch(value) else ""
+            example = field.example or "[0.5, 0.9]"
             alt = f' or "{field.word}"' if field.word else ""
-            raise ConfigError(f"{where} must be a list of numbers in brackets, e.g. [0.5, 0.9]{alt}, got {_show(value)}{hint}")
+            raise ConfigError(f"{where} must be a list of numbers in brackets, e.g. {example}{alt}, got {_show(value)}{hint}")
         if not value:
             raise ConfigError(f"{where} may not be an empty list ({field.doc})")
         if field.lengths and len(value) not in field.lengths:
@@ -310,8 +315,10 @@ def parse_override(text: str) -> tuple[str, str, Any]:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw  # a bare word such as a preset name
-    if raw.lower() in ("none", "null", "auto"):
+    if raw.lower() in ("none", "null"):
         value = None
+    elif raw.lower() == "auto":
+        value = "auto"  # None for an optional key (measured), the word itself where a key takes it
     return section, key, value
 
 
@@ -492,6 +499,17 @@ def table_lens(imaging: Mapping):
     them: :func:`imaging.track.particles_lens`)."""
     k = imaging["distortion"]
     return None if isinstance(k, str) else list(k)[:2]
+
+
+def track_settings(cfg: Mapping, particles) -> dict[str, Any]:
+    """The configuration part of the tracking stage's key: :data:`TRACK_KEYS`, and with
+    ``distortion = "auto"`` the lens the particle table was detected with (its summary)."""
+    out = stage_settings(cfg, TRACK_KEYS)
+    if table_lens(cfg["imaging"]) is None:
+        from imaging.track import particles_lens
+
+        out["lens of the particle table"] = list(particles_lens(particles))
+    return out
 
 
 def friction_angles(cfg: Mapping) -> list[float]:

@@ -36,8 +36,8 @@ import numpy as np
 from imaging.errors import ImagingError
 from imaging.io import near_names
 from pipeline import compare as cmp
-from pipeline.case import (DETECT_KEYS, SETTLE_KEYS, TRACK_KEYS, case_path, detect_options, friction_angles,
-                           load_config, resolve_threads, stage_settings, table_lens, usable_cores)
+from pipeline.case import (DETECT_KEYS, SETTLE_KEYS, case_path, detect_options, friction_angles, load_config,
+                           resolve_threads, stage_settings, table_lens, track_settings, usable_cores)
 from pipeline.errors import ConfigError
 from pipeline.stages import StageResult, hold_folder, output_folder, run_stage
 from pipeline.track_checks import camera_mask, camera_note, lower_half, tracking_notes
@@ -205,7 +205,7 @@ def _run_chain(case: Path, cfg: dict, out: Path, photo_before: Path, during: lis
 
     if during:
         st = run_stage("track", out / "track", track_inputs,
-                       stage_settings(cfg, TRACK_KEYS), do_track, force,
+                       track_settings(cfg, particles), do_track, force,
                        outputs=[f"tracks_{photo_tag(p['x_m'])}.csv" for p in during])
         stages.append(st)
         for item in (st.value or {}).get("photos", []):

@@ -56,7 +56,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
-from pipeline.case import DETECT_KEYS, SCHEMA, SETTLE_KEYS, TRACK_KEYS, parse_override, stage_settings
+from pipeline.case import DETECT_KEYS, SCHEMA, SETTLE_KEYS, TRACK_KEYS, parse_override, stage_settings, track_settings
 from pipeline.errors import ConfigError
 from pipeline.stages import hold_folder, output_folder
 
@@ -314,7 +314,7 @@ def task_track(case_dir: str, cfg: dict, detect: dict, folder: str) -> dict:
         during = sorted(cfg["photos"]["during"], key=lambda p: p["x_m"])
         files = [case / p["file"] for p in during]
         particles = Path(detect["particles"])
-        st = run_stage("track", Path(folder), [photo, particles] + files, stage_settings(cfg, TRACK_KEYS),
+        st = run_stage("track", Path(folder), [photo, particles] + files, track_settings(cfg, particles),
                        lambda f: _track(photo, files, during, particles, cfg, f),
                        outputs=[f"tracks_{photo_tag(p['x_m'])}.csv" for p in during])
         return {"ok": True, "folder": folder, "stages": [_stage_info(st)]}

@@ -382,9 +382,9 @@ CASES = {
                                "--distortion takes k1 or k1,k2 (numbers) or auto, got 'automatic'"),
     "detect_auto_lens_no_floor": (_detect_auto_lens_without_floor,
                                   "the lens distortion cannot be found from this photo: fewer than 8 rods line up on "
-                                  "the box's floor; give the lens as numbers"),
+                                  "the box's floor (across 60% of the specimen's width); give the lens as numbers"),
     "run_distortion_word": (_run_case('[photos]\nbefore = "before.png"\n[imaging]\ndistortion = "automatic"\n'),
-                            'imaging.distortion must be a list of numbers in brackets, e.g. [0.5, 0.9] or "auto"'),
+                            'imaging.distortion must be a list of numbers in brackets, e.g. [-0.02, 0] or "auto"'),
     "detect_negative_scale": (_detect_option("--px-per-cm", "-3"), "--px-per-cm must be positive"),
     "track_not_particles": (_track_input("not_particles"), "is not a particles CSV"),
     "track_no_later_photo": (_track_input("no_after"), "no later photo"),

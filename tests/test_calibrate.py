@@ -148,5 +148,5 @@ def test_no_floor_in_the_photo_no_lens_from_the_box(specimen):
     rr = _rendered(specimen, 30.0, -0.02)
     rods = rr.truth["y_px"] < 0.5 * rr.image.shape[0]   # the upper half of the photo: no floor
     xy = np.column_stack([rr.truth["x_px"], rr.truth["y_px"]])[rods]
-    with pytest.raises(ImagingError, match="fewer than 8 rods line up on the box's floor; give the lens as numbers"):
+    with pytest.raises(ImagingError, match="the lens distortion cannot be found from this photo: .*; give the lens as numbers"):
         distortion_from_box(xy, rr.truth["r_px_ideal"][rods], rr.image.shape, 7.5)

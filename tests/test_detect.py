@@ -408,6 +408,15 @@ def test_auto_lens_places_the_rods_as_the_true_lens_does(photo30, packing):
         detect(photo30.image, px_per_cm=30.0, distortion="automatic")
 
 
+def test_auto_lens_of_a_strong_barrel_lens(packing):
+    """k1 = -0.10: "auto" finds it (its first pass, without lens correction, does not judge
+    the scale: on a 20 x 10 cm specimen such a lens left uncorrected presses the rods
+    together and is refused as a wrong scale, `python -m imaging.bench_lens`)."""
+    rr = _render(packing, 30.0, distortion=(-0.10, 0.0))
+    lens = detect(rr.image, px_per_cm=30.0, distortion="auto").summary["lens"]
+    assert abs(lens["k1"] + 0.10) <= max(3.0 * lens["k1_sd"], 2e-4), lens
+
+
 def test_a_lens_the_box_contradicts_is_warned_about(photo30, caplog):
     """Without lens correction the floor and walls of the photo above are bent: the warning
     gives the k1 that straightens them and how to use it; the true lens draws no warning."""

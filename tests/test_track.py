@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import logging
 
 import numpy as np
 import pytest
@@ -536,7 +537,7 @@ def test_a_particle_table_saved_by_a_spreadsheet_keeps_its_ids(tmp_path):
         rods_from_table(path)
 
 
-def test_tracks_use_the_lens_the_detection_found(pair30, tmp_path, capsys):
+def test_tracks_use_the_lens_the_detection_found(pair30, tmp_path, capsys, caplog):
     """`rodshear detect --distortion auto`, then `rodshear track --particles` with
     imaging.distortion = "auto": the rods are read with the lens the detection found (its
     summary), and the displacements in metres agree with those of the renderer's lens given."""
@@ -565,6 +566,10 @@ def test_tracks_use_the_lens_the_detection_found(pair30, tmp_path, capsys):
     found = json.loads((tmp_path / "p_auto.summary.json").read_text())["lens"]
     assert found["source"] == "box" and rods_from_table(tmp_path / "p_auto.csv", lens_k=None).lens_k == (
         found["k1"], 0.0)
+    # read with another lens than its detection's, the table is warned about
+    with caplog.at_level(logging.WARNING, logger="imaging.track"):
+        rods_from_table(tmp_path / "p_auto.csv", lens_k=(0.0, 0.0))
+    assert "p_auto.csv was detected with the lens k1 = " in caplog.text and "but is read with k1 = 0" in caplog.text
     both = sorted(set(runs["auto"]) & set(runs["given"]))
     assert len(both) >= 0.99 * len(runs["given"])
     diff = np.array([np.subtract(runs["auto"][i], runs["given"][i]) for i in both])
