@@ -1419,10 +1419,9 @@ def _detect_with_box_lens(image, word: str, **kw) -> DetectionResult:
     fit = distortion_from_box(first.xy_px, first.r_m * first.px_per_m, first.image_shape, r_small)
     log.info("lens distortion from the box's straight edges: k1 = %.5f +- %.5f (%s)", fit.k1, fit.k1_sd,
              fit.rods_text())
-    # (the box's fit needs no second check against itself)
-    res = detect(image, distortion=(fit.k1, 0.0), _quiet=True, **kw)
-    for w in res.summary["warnings"]:
-        log.warning("%s", w)
+    # the second pass judges the scale and warns as any detection (its own lens check finds
+    # the box straight at this k1)
+    res = detect(image, distortion=(fit.k1, 0.0), **kw)
     res.summary["lens"] = {"k1": fit.k1, "k2": 0.0, "source": "box", **fit.summary()}
     return res
 

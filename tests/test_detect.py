@@ -406,6 +406,9 @@ def test_auto_lens_places_the_rods_as_the_true_lens_does(photo30, packing):
     assert len(res) == len(truth) and np.median(d) < 0.2 * px and d.max() < 0.5 * px
     with pytest.raises(ImagingError, match='distortion must be k1\\[, k2\\] or "auto", got \'automatic\''):
         detect(photo30.image, px_per_cm=30.0, distortion="automatic")
+    # the scale is judged with the lens found: 5 % too large presses the rods together
+    with pytest.raises(ImagingError, match="neighbouring rods overlap"):
+        detect(photo30.image, px_per_cm=31.5, distortion="auto")
 
 
 def test_auto_lens_of_a_strong_barrel_lens(packing):
