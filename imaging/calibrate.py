@@ -228,6 +228,12 @@ def _edge_points(k1, xy_px, r_px, center, norm, axis, side):
     return xu[:, 1 - axis], xu[:, axis] + side * r_px
 
 
+def _outermost_per_stretch(o, e, side, width):
+    """Index of the outermost rod (largest ``side * e``) of each stretch ``width`` long along an edge."""
+    bins = np.floor((o - o.min()) / width).astype(int)
+    return [int(np.flatnonzero(bins == b)[np.argmax(side * e[bins == b])]) for b in np.unique(bins)]
+
+
 def _line_sse(o, e):
     A = np.column_stack([np.ones_like(o), o])
     coef, *_ = np.linalg.lstsq(A, e, rcond=None)
@@ -293,8 +299,7 @@ def distortion_from_box(xy_px: np.ndarray, r_px: np.ndarray, shape, r_small_px: 
                 if step == 0 and _round == 0:
                     # the outermost rod of each stretch of the edge starts the line, robustly
                     # (Theil-Sen: a stretch whose outermost rod stands off the edge does not tilt it)
-                    bins = np.floor((o - o.min()) / bin_w).astype(int)
-                    start = [np.flatnonzero(bins == b)[np.argmax(side * e[bins == b])] for b in np.unique(bins)]
+                    start = _outermost_per_stretch(o, e, side, bin_w)
                     if len(start) < 3:
                         continue
                     slope, icpt, _lo, _hi = theilslopes(e[start], o[start])
@@ -328,8 +333,7 @@ def distortion_from_box(xy_px: np.ndarray, r_px: np.ndarray, shape, r_small_px: 
         if "floor" not in new:
             break
     o, e = _edge_points(k1, xy_px, r_px, center, norm, 1, +1)
-    stretches = np.floor((o - o.min()) / bin_w).astype(int)
-    lowest = {int(np.flatnonzero(stretches == b)[np.argmax(e[stretches == b])]) for b in np.unique(stretches)}
+    lowest = set(_outermost_per_stretch(o, e, +1, bin_w))
     on_floor = len(lowest & set(sets["floor"].tolist())) / len(lowest)
     if on_floor < BOX_LENS_MIN_FLOOR_STRETCHES:
         raise ImagingError(f"the lens distortion cannot be found from this photo: the lowest rods line up on no floor "

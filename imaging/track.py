@@ -319,13 +319,15 @@ def rods_from_table(particles_csv, lens_k=(0.0, 0.0), px_per_m: float | None = N
     ppm, tilt = particles_frame(path)
     ids = col("id", 0).astype(int) if "id" in rows[0] else None
     sc = col("size_class", 0).astype(int) if "size_class" in rows[0] else None
-    if lens_k is None:
-        lens_k = particles_lens(path)
-    k = tuple(float(v) for v in lens_k) + (0.0,) * (2 - len(lens_k))
     try:
         used = particles_lens(path)
     except ImagingError:  # a table of an older detection, or by hand: no lens recorded
+        if lens_k is None:
+            raise
         used = None
+    if lens_k is None:
+        lens_k = used
+    k = tuple(float(v) for v in lens_k) + (0.0,) * (2 - len(lens_k))
     if used is not None and not np.allclose(used, k[:2], rtol=0.0, atol=1e-12):
         log.warning("%s was detected with the lens k1 = %g, k2 = %g, but is read with k1 = %g, k2 = %g: its rods' "
                     "positions in the later photos are then found in another frame; give the detection's "
