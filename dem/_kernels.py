@@ -826,12 +826,15 @@ def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H,
     numba's cache, the same object code ran 28.1-28.2 M (numba 0.68, this machine).
     """
     N = PS.shape[0]
+    # a typed zero, not the literal 0: numba compiles a kernel called with a literal as a
+    # copy of its own, ~17 s more on a cold cache for the same object code
+    zero = np.int64(N - N)
     for step in range(nsteps):
         BF[:] = 0.0
         for k in range(3, 7):
             ACC[0, k] = 0.0
-        _walls(0, N, 0, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
-        _rows(0, N, 0, 0, dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H, LAW, FLG, ACC)
+        _walls(zero, N, zero, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
+        _rows(zero, N, zero, zero, dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H, LAW, FLG, ACC)
         bd = _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC)
         if not (ACC[0, 6] <= vmax2):
             return step + 1, 2
@@ -936,9 +939,11 @@ def run_parallel(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, 
     OUT = np.zeros((T, 2), np.int64)
     for t in prange(T):
         if _sync.rendezvous(SYNC, T, max_spins):
-            done, status = _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, ws,
-                                         wd, WI, WH, BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks,
-                                         fuse, GR, SYNC, MS, BD)
+            # np.int64: the loop index is typed int64 in one pass and uint64 in another, and
+            # each type compiled its own copy of every kernel below (~40 s on a cold cache)
+            done, status = _thread_steps(np.int64(t), nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart,
+                                         nj, H, ws, wd, WI, WH, BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG,
+                                         ACC, chunks, fuse, GR, SYNC, MS, BD)
             OUT[t, 0] = done
             OUT[t, 1] = status
         else:
