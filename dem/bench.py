@@ -23,6 +23,7 @@ import numpy as np
 
 from dem.engine import Simulation
 from dem.model import Body, ContactLaw, ContactParams, Contacts, Discs, State, paper_law
+from dem.shear import cpu_model
 
 R_SMALL = 0.0025
 R_LARGE = 0.0045
@@ -165,6 +166,7 @@ def bench(n: int, steps: int, threads: int = 1, seed: int = 0, warmup: int = 200
         "packing_s": round(t_pack, 3),
         "rebuilds": sim.n_rebuilds - rebuilds0,
         "dt": sim.dt,
+        "cpu": cpu_model(),
     }
 
 

@@ -32,6 +32,7 @@ import copy
 import json
 import logging
 import math
+import os
 import platform
 import shutil
 import subprocess
@@ -298,8 +299,20 @@ def git_revision(root: Path | None = None) -> str | None:
         return None
 
 
+def cpu_model() -> str:
+    """The processor's model name (``/proc/cpuinfo`` on Linux), so that timings name their machine."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
+            for line in fh:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"
+
+
 def versions() -> dict:
-    """Versions of Python and the numerical libraries."""
+    """Versions of Python and the numerical libraries, the platform and the processor."""
     import numba
     import scipy
 
@@ -310,7 +323,8 @@ def versions() -> dict:
     except Exception:  # not installed as a distribution
         own = None
     return {"python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__,
-            "scipy": scipy.__version__, "rodshear": own, "platform": platform.platform()}
+            "scipy": scipy.__version__, "rodshear": own, "platform": platform.platform(), "cpu": cpu_model(),
+            "cpus": os.cpu_count()}
 
 
 @dataclass

@@ -35,6 +35,7 @@ def test_the_benchmark_prints_one_json_line_with_the_promised_keys(capsys):
     res = json.loads(lines[0])
     for key in ("n", "steps", "threads", "contacts_per_particle", "particle_steps_per_s", "compile_s"):
         assert key in res
+    assert isinstance(res["cpu"], str) and res["cpu"].strip()  # a figure names the machine it came from
     assert (res["n"], res["steps"], res["threads"]) == (150, 20, 1)
     assert res["particle_steps_per_s"] > 0.0
     assert res["contacts_per_particle"] > 2.0
