@@ -10,6 +10,30 @@ import pytest
 
 matplotlib.use("Agg")
 
+#: "gw0", "gw1", ... in a worker of ``pytest -n N`` (pytest-xdist), else None
+XDIST_WORKER = os.environ.get("PYTEST_XDIST_WORKER")
+if XDIST_WORKER and hasattr(os, "sched_setaffinity"):
+    # Each worker keeps to a core of its own, and so do the commands and Dask workers it
+    # starts: a run's two DEM threads meet at a spinning barrier every step and crawl when
+    # another worker holds the other core (README, Status). "Auto" thread counts then give 1;
+    # numba is not imported yet, so it starts with one thread.
+    _cores = sorted(os.sched_getaffinity(0))
+    if len(_cores) > 1:
+        os.sched_setaffinity(0, {_cores[int(XDIST_WORKER[2:] or 0) % len(_cores)]})
+    os.environ["NUMBA_NUM_THREADS"] = "1"
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under ``pytest -n``, tests that need both cores (two DEM threads) are skipped with the
+    command that runs them; the README's test command runs them in a second, serial pass."""
+    if not XDIST_WORKER:
+        return
+    skip = pytest.mark.skip(reason="needs both cores to itself, not run under pytest -n: "
+                                   "python -m pytest -m both_cores runs it")
+    for item in items:
+        if "both_cores" in item.keywords:
+            item.add_marker(skip)
+
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 REAL_IMAGES = Path(os.environ.get("RODSHEAR_REAL_IMAGES", PROJECT_ROOT.parent / "shared" / "real_images"))
 

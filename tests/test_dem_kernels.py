@@ -170,6 +170,7 @@ def test_history_survives_rebuild():
     assert key(before) == key(after)
 
 
+@pytest.mark.both_cores
 @pytest.mark.skipif(__import__("numba").config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
 def test_two_threads_reproduce_the_serial_run():
     from dem.bench import dense_packing
@@ -189,6 +190,7 @@ def test_two_threads_reproduce_the_serial_run():
     assert e2["viscous"] == pytest.approx(e1["viscous"], rel=1e-9)
 
 
+@pytest.mark.both_cores
 @pytest.mark.skipif(__import__("numba").config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
 def test_two_thread_runs_are_deterministic():
     # the ghost-force reduction has a fixed order: the same input and thread count must
@@ -209,6 +211,7 @@ def test_two_thread_runs_are_deterministic():
     assert out[0][4] > 0.0  # the dashpots worked: the run was not trivially at rest
 
 
+@pytest.mark.both_cores
 @pytest.mark.skipif(__import__("numba").config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
 def test_threads_that_cannot_meet_fall_back_to_one_thread(monkeypatch, caplog):
     # a pool that runs the two threads' iterations one after the other would deadlock the

@@ -170,6 +170,7 @@ def reference(case, tmp_path_factory):
     return out
 
 
+@pytest.mark.both_cores  # the run's two friction angles go to two worker processes on two cores
 @pytest.mark.skipif(not HAVE_PROC, reason="needs /proc to find the worker processes")
 def test_kill_9_then_the_same_command_gives_the_uninterrupted_outputs(case, reference, tmp_path):
     rng = np.random.default_rng(7)
@@ -222,6 +223,7 @@ def test_kill_9_then_the_same_command_gives_the_uninterrupted_outputs(case, refe
     assert not leftovers
 
 
+@pytest.mark.both_cores  # the run's two friction angles go to two worker processes on two cores
 @pytest.mark.skipif(not HAVE_PROC, reason="needs /proc to find the worker processes")
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_sigterm_or_ctrl_c_stops_the_workers_at_once_and_says_how_to_go_on(case, reference, tmp_path, sig):
@@ -467,8 +469,8 @@ def large():
     return reference_overlaps(state, law), app, law
 
 
-@pytest.mark.parametrize("threads", [1, pytest.param(2, marks=pytest.mark.skipif(
-    __import__("numba").config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads (a machine with 2 cores)"))])
+@pytest.mark.parametrize("threads", [1, pytest.param(2, marks=[pytest.mark.both_cores, pytest.mark.skipif(
+    __import__("numba").config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads (a machine with 2 cores)")])])
 def test_same_inputs_seed_and_threads_give_the_same_numbers(large, tmp_path, threads):
     state, app, law = large
     assert state.discs.n >= 400
