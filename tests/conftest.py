@@ -28,11 +28,13 @@ def pytest_collection_modifyitems(config, items):
     command that runs them; the README's test command runs them in a second, serial pass."""
     if not XDIST_WORKER:
         return
-    skip = pytest.mark.skip(reason="needs both cores to itself, not run under pytest -n: "
-                                   "python -m pytest -m both_cores runs it")
+    # a skipif put first: its reason, not that of the tests' own "needs 2 numba threads"
+    # (the workers run one numba thread), is the one reported
+    skip = pytest.mark.skipif(True, reason="needs both cores to itself, not run under pytest -n: "
+                                           "python -m pytest -m both_cores runs it")
     for item in items:
         if "both_cores" in item.keywords:
-            item.add_marker(skip)
+            item.add_marker(skip, append=False)
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 REAL_IMAGES = Path(os.environ.get("RODSHEAR_REAL_IMAGES", PROJECT_ROOT.parent / "shared" / "real_images"))
