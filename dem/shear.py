@@ -316,15 +316,25 @@ def versions() -> dict:
     import numba
     import scipy
 
-    try:
-        from importlib.metadata import version
+    own = _dist_version("rodshear")
+    out = {"python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__,
+           "scipy": scipy.__version__}
+    # the imaging libraries, from their package records (importing OpenCV here would cost ~0.2 s)
+    for key, dist in (("opencv", "opencv-python-headless"), ("scikit-image", "scikit-image"),
+                      ("matplotlib", "matplotlib")):
+        out[key] = _dist_version(dist)
+    out.update({"rodshear": own, "platform": platform.platform(), "cpu": cpu_model(), "cpus": os.cpu_count()})
+    return out
 
-        own = version("rodshear")
-    except Exception:  # not installed as a distribution
-        own = None
-    return {"python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__,
-            "scipy": scipy.__version__, "rodshear": own, "platform": platform.platform(), "cpu": cpu_model(),
-            "cpus": os.cpu_count()}
+
+def _dist_version(name: str) -> str | None:
+    """Installed version of the distribution ``name``, or None."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(name)
+    except PackageNotFoundError:
+        return None
 
 
 @dataclass

@@ -36,6 +36,26 @@ COMMANDS: dict[str, tuple[str, str]] = {
 EXIT_USER_ERROR = 2
 
 
+class _Version(argparse.Action):
+    """``--version``: the toolkit's version and git revision, the libraries its numbers depend
+    on, and the machine (what a methods section cites); computed only when asked."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from dem.shear import git_revision, versions
+
+        v = versions()
+        rev = git_revision()
+        libs = ", ".join(f"{k} {v[k]}" for k in ("python", "numpy", "scipy", "numba", "opencv", "scikit-image",
+                                                 "matplotlib") if v.get(k))
+        print(f"rodshear {v['rodshear'] or '(not installed)'}" + (f" (git {rev})" if rev else ""))
+        print(libs)
+        print(f"{v['platform']}, {v['cpu']} ({v['cpus']} cpus)")
+        parser.exit(0)
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rodshear",
@@ -43,6 +63,8 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of unexpected errors")
+    parser.add_argument("--version", action=_Version, help="print the version, the libraries' versions and the "
+                                                          "machine, and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():
         module = importlib.import_module(module_name)

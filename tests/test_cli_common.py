@@ -96,3 +96,35 @@ def test_a_negative_first_lens_coefficient_is_a_value_not_an_option():
     # a single negative number, "--opt=value" and a following option are left as they are
     assert _join_negative_lists(["--distortion", "-0.02", "-o", "x"]) == ["--distortion", "-0.02", "-o", "x"]
     assert _join_negative_lists(["--distortion=-1,0"]) == ["--distortion=-1,0"]
+
+
+def test_version_names_the_toolkit_its_libraries_and_the_machine(capsys):
+    """``rodshear --version``: what a methods section cites, each checked against its source."""
+    import subprocess
+    from importlib.metadata import version
+    from pathlib import Path
+
+    import cv2
+    import numba
+    import numpy as np
+    import skimage
+
+    from pipeline.cli import main
+
+    with pytest.raises(SystemExit) as stop:
+        main(["--version"])
+    assert stop.value.code == 0
+    first, libs, machine = capsys.readouterr().out.splitlines()
+    assert first.startswith(f"rodshear {version('rodshear')}")
+    root = Path(__file__).resolve().parents[1]
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True)
+    if head.returncode == 0:  # a checkout: its revision is named
+        assert f"(git {head.stdout.strip()}" in first
+    parts = dict(p.rsplit(" ", 1) for p in libs.split(", "))
+    assert parts["numpy"] == np.__version__ and parts["numba"] == numba.__version__
+    assert parts["scikit-image"] == skimage.__version__
+    assert parts["opencv"].startswith(cv2.__version__)
+    with open("/proc/cpuinfo") if Path("/proc/cpuinfo").is_file() else io.StringIO("") as fh:
+        names = {ln.split(":", 1)[1].strip() for ln in fh if ln.lower().startswith("model name")}
+    if names:
+        assert any(n in machine for n in names)
