@@ -828,7 +828,7 @@ def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H,
     N = PS.shape[0]
     # a typed zero, not the literal 0: numba compiles a kernel called with a literal as a
     # copy of its own, ~17 s more on a cold cache for the same object code
-    zero = np.int64(N - N)
+    zero = np.int64(0)
     for step in range(nsteps):
         BF[:] = 0.0
         for k in range(3, 7):

@@ -316,14 +316,13 @@ def versions() -> dict:
     import numba
     import scipy
 
-    own = _dist_version("rodshear")
     out = {"python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__,
            "scipy": scipy.__version__}
     # the imaging libraries, from their package records (importing OpenCV here would cost ~0.2 s)
     for key, dist in (("opencv", "opencv-python-headless"), ("scikit-image", "scikit-image"),
                       ("matplotlib", "matplotlib")):
         out[key] = _dist_version(dist)
-    out.update({"rodshear": own, "platform": platform.platform(), "cpu": cpu_model(), "cpus": os.cpu_count()})
+    out.update({"rodshear": _dist_version("rodshear"), "platform": platform.platform(), "cpu": cpu_model(), "cpus": os.cpu_count()})
     return out
 
 
