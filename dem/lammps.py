@@ -40,6 +40,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -57,7 +58,9 @@ __all__ = [
     "Wall",
     "lammps_available",
     "lammps_executable",
+    "require_lammps",
     "run_lammps",
+    "run_lmp",
     "write_deck",
 ]
 
@@ -74,6 +77,15 @@ def lammps_executable() -> str | None:
     """Path of the ``lmp`` binary (env ``RODSHEAR_LMP`` overrides), or None."""
     exe = os.environ.get("RODSHEAR_LMP") or "lmp"
     return shutil.which(exe)
+
+
+def require_lammps() -> str:
+    """Path of the ``lmp`` binary; DEMError naming the install if there is none."""
+    exe = lammps_executable()
+    if exe is None:
+        raise DEMError("LAMMPS binary `lmp` not found on PATH; install it (Debian: apt-get install lammps) "
+                       "or set RODSHEAR_LMP")
+    return exe
 
 
 def lammps_available() -> bool:
@@ -376,6 +388,46 @@ def _parse_dump(text: str, n: int, mass, inertia, dt: float) -> list[LammpsFrame
     return frames
 
 
+def run_lmp(folder, deck: str, *, processes: int = 1, timeout: float = LAMMPS_TIMEOUT,
+            hint: str = "shorten the run or raise the timeout") -> tuple[str, float]:
+    """Run ``lmp -in deck`` in ``folder`` (``mpirun -np processes`` for more than one).
+
+    Returns
+    -------
+    tuple of (str, float)
+        The text of ``log.lammps`` and the wall time of the run, s.
+
+    Raises
+    ------
+    DEMError
+        No ``lmp`` binary, a LAMMPS error (its ERROR line is quoted), or a timeout
+        (``hint`` says what to do about it).
+    """
+    exe = require_lammps()
+    folder = Path(folder)
+    cmd = [exe, "-in", deck, "-log", "log.lammps", "-screen", "none", "-nocite"]
+    if processes > 1:
+        cmd = ["mpirun", "-np", str(int(processes))] + cmd
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    if processes > 1 and hasattr(os, "geteuid") and os.geteuid() == 0:
+        # Open MPI refuses to start as root unless told; containers and CI often run as root
+        env.setdefault("OMPI_ALLOW_RUN_AS_ROOT", "1")
+        env.setdefault("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run(cmd, cwd=folder, env=env, capture_output=True, text=True, timeout=timeout, check=False)
+    except subprocess.TimeoutExpired:
+        raise DEMError(f"LAMMPS did not finish within {timeout:.0f} s; {hint}") from None
+    wall = time.perf_counter() - t0
+    log_path = folder / "log.lammps"
+    log_text = log_path.read_text(errors="replace") if log_path.exists() else ""
+    if proc.returncode != 0 or "ERROR" in log_text:
+        err = [ln for ln in (log_text + proc.stdout + proc.stderr).splitlines() if "ERROR" in ln]
+        why = err[0].strip() if err else " ".join(proc.stderr.split())[:200]
+        raise DEMError(f"LAMMPS failed (exit {proc.returncode}) in {folder}: {why}")
+    return log_text, wall
+
+
 def run_lammps(state: State, law: ContactLaw, *, dt: float, n_steps: int, walls=(), gravity=(0.0, -9.81),
                dump_every: int | None = None, thermo_every: int | None = None, velocity_shift: bool = True,
                keep_dir=None, timeout: float = LAMMPS_TIMEOUT) -> LammpsResult:
@@ -399,26 +451,10 @@ def run_lammps(state: State, law: ContactLaw, *, dt: float, n_steps: int, walls=
     DEMError
         No ``lmp`` binary, a LAMMPS error (its ERROR line is quoted), or a timeout.
     """
-    exe = lammps_executable()
-    if exe is None:
-        raise DEMError("LAMMPS binary `lmp` not found on PATH; install it (Debian: apt-get install lammps) "
-                       "or set RODSHEAR_LMP")
-
     def run_in(folder: Path) -> LammpsResult:
         deck_path = write_deck(folder, state, law, dt=dt, n_steps=n_steps, walls=walls, gravity=gravity,
                                dump_every=dump_every, thermo_every=thermo_every, velocity_shift=velocity_shift)
-        env = dict(os.environ, OMP_NUM_THREADS="1")
-        try:
-            proc = subprocess.run([exe, "-in", deck_path.name, "-log", "log.lammps", "-screen", "none",
-                                   "-nocite"], cwd=folder, env=env, capture_output=True, text=True,
-                                  timeout=timeout, check=False)
-        except subprocess.TimeoutExpired:
-            raise DEMError(f"LAMMPS did not finish within {timeout:.0f} s; shorten the run") from None
-        log_path = folder / "log.lammps"
-        log_text = log_path.read_text(errors="replace") if log_path.exists() else ""
-        if proc.returncode != 0 or "ERROR" in log_text:
-            err = [ln for ln in (log_text + proc.stdout + proc.stderr).splitlines() if "ERROR" in ln]
-            raise DEMError(f"LAMMPS failed (exit {proc.returncode}): {err[0] if err else proc.stderr.strip()[:200]}")
+        log_text, _ = run_lmp(folder, deck_path.name, timeout=timeout, hint="shorten the run")
         version = log_text.splitlines()[0].strip() if log_text else ""
         thermo = _parse_thermo(log_text)
         frames = _parse_dump((folder / "dump.discs").read_text(), state.discs.n, state.discs.mass,

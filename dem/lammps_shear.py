@@ -105,9 +105,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
-import subprocess
-import time
 from pathlib import Path
 
 import numpy as np
@@ -115,7 +112,7 @@ import numpy as np
 from dem import io as dem_io
 from dem.apparatus import GRAVITY, Apparatus
 from dem.errors import DEMError
-from dem.lammps import LAMMPS_SKIN_FRACTION, LAMMPS_TIMEOUT, _check_law, _f, _law_keywords, lammps_executable
+from dem.lammps import LAMMPS_SKIN_FRACTION, LAMMPS_TIMEOUT, _check_law, _f, _law_keywords, run_lmp
 from dem.engine import ContactForces
 from dem.model import KIND_DISC_DISC, ContactLaw, State
 from dem.shear import SUBSTEPS_PER_RECORD, _time_at, corrected_ratio, dilatancy_rate, network_stats
@@ -813,33 +810,11 @@ def run_shear_deck(folder, *, timeout: float = LAMMPS_TIMEOUT, processes: int = 
         :func:`lammps_time_series` of the run, plus ``wall_time_s`` (float) and
         ``version`` (str, the LAMMPS version line).
     """
-    exe = lammps_executable()
-    if exe is None:
-        raise DEMError("LAMMPS binary `lmp` not found on PATH; install it (Debian: apt-get install lammps) "
-                       "or set RODSHEAR_LMP")
     folder = Path(folder)
     if not (folder / DECK_NAME).is_file():
         raise DEMError(f"no {DECK_NAME} in {folder}; export the deck first")
-    cmd = [exe, "-in", DECK_NAME, "-log", "log.lammps", "-screen", "none", "-nocite"]
-    if processes > 1:
-        cmd = ["mpirun", "-np", str(int(processes))] + cmd
-    env = dict(os.environ, OMP_NUM_THREADS="1")
-    if processes > 1 and hasattr(os, "geteuid") and os.geteuid() == 0:
-        # Open MPI refuses to start as root unless told; containers and CI often run as root
-        env.setdefault("OMPI_ALLOW_RUN_AS_ROOT", "1")
-        env.setdefault("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
-    t0 = time.perf_counter()
-    try:
-        proc = subprocess.run(cmd, cwd=folder, env=env, capture_output=True, text=True, timeout=timeout, check=False)
-    except subprocess.TimeoutExpired:
-        raise DEMError(f"LAMMPS did not finish within {timeout:.0f} s; shorten the test or raise the timeout") from None
-    wall = time.perf_counter() - t0
-    log_path = folder / "log.lammps"
-    log_text = log_path.read_text(errors="replace") if log_path.exists() else ""
-    if proc.returncode != 0 or "ERROR" in log_text:
-        err = [ln for ln in (log_text + proc.stdout + proc.stderr).splitlines() if "ERROR" in ln]
-        why = err[0].strip() if err else " ".join(proc.stderr.split())[:200]
-        raise DEMError(f"LAMMPS failed (exit {proc.returncode}) in {folder}: {why}")
+    log_text, wall = run_lmp(folder, DECK_NAME, processes=processes, timeout=timeout,
+                             hint="shorten the test or raise the timeout")
     out = lammps_time_series(folder)
     out["wall_time_s"] = wall
     out["version"] = log_text.splitlines()[0].strip() if log_text else ""
