@@ -8,6 +8,12 @@ leave 2% of each overlap elastic, so it starts calm. The timed run uses the pape
 contact constants and gravity. Prints one line (JSON with ``--json``) with ``n, steps,
 threads, contacts_per_particle, particle_steps_per_s`` and ``compile_s`` (first-call
 compile and set-up, not counted in the rate).
+
+``--vs-lammps`` times LAMMPS (``lmp``, ``pair granular`` with the same law, ``fix
+wall/gran`` walls on the box's sides, ``--lammps-np`` MPI processes) and the engine on one
+state: the packing without its reference overlaps (LAMMPS has none; :func:`lammps_twin`).
+Both run the same warm-up and then the same timed steps; the JSON line adds ``lammps``
+(its rate, contacts and kinetic energy) and ``speedup_vs_lammps``.
 """
 
 from __future__ import annotations
@@ -16,13 +22,19 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 from dem.engine import Simulation
-from dem.model import Body, ContactLaw, ContactParams, Contacts, Discs, State, paper_law
+from dem.errors import DEMError
+from dem.io import write_text
+from dem.lammps import Wall, _parse_dump, require_lammps, run_lmp, write_deck
+from dem.model import KIND_DISC_DISC, Body, ContactLaw, ContactParams, Contacts, Discs, State, paper_law
 from dem.shear import cpu_model
 
 R_SMALL = 0.0025
@@ -126,15 +138,14 @@ def dense_packing(n: int, rng=0, target_cpp: float = 3.5, residual: float = 0.02
     return State(Discs.from_radii(xy_real, r_final, DENSITY), bodies=[box], contacts=contacts)
 
 
-def bench(n: int, steps: int, threads: int = 1, seed: int = 0, warmup: int = 2000, repeats: int = 5) -> dict:
-    """Time ``steps`` steps of the paper's law on a dense packing of ``n`` discs (best of ``repeats``)."""
-    t0 = time.perf_counter()
-    st = dense_packing(n, rng=seed)
-    t_pack = time.perf_counter() - t0
+def _time_engine(st: State, threads: int, steps: int, warmup: int, repeats: int) -> dict:
+    """Run ``warmup`` steps, then time ``repeats`` runs of ``steps`` (wall and CPU time)."""
     t0 = time.perf_counter()
     sim = Simulation(st, paper_law(), gravity=(0.0, -9.81), threads=threads)
     sim.run(n_steps=warmup)
     compile_s = time.perf_counter() - t0
+    ke = sim.energy_terms()["kinetic"]
+    pairs = int(np.sum(sim.contact_forces().kind == KIND_DISC_DISC))
     walls = []
     cpus = []
     rebuilds0 = sim.n_rebuilds
@@ -145,6 +156,7 @@ def bench(n: int, steps: int, threads: int = 1, seed: int = 0, warmup: int = 200
         sim.run(n_steps=steps)
         walls.append(time.perf_counter() - t0)
         cpus.append(time.process_time() - c0)
+    n = st.discs.n
     best = min(walls)
     best_cpu = min(cpus)
     return {
@@ -163,11 +175,86 @@ def bench(n: int, steps: int, threads: int = 1, seed: int = 0, warmup: int = 200
         "cpu_per_wall": round(cpus[int(np.argmin(walls))] / best, 3),
         "loadavg_1min": round(max(load0, os.getloadavg()[0]), 2),
         "compile_s": round(compile_s, 3),
-        "packing_s": round(t_pack, 3),
         "rebuilds": sim.n_rebuilds - rebuilds0,
         "dt": sim.dt,
         "cpu": cpu_model(),
+        # the motion after the warm-up, to compare with another code's run (--vs-lammps)
+        "pair_contacts_per_particle_after_warmup": round(2.0 * pairs / n, 3),
+        "kinetic_after_warmup": ke,
     }
+
+
+def bench(n: int, steps: int, threads: int = 1, seed: int = 0, warmup: int = 2000, repeats: int = 5) -> dict:
+    """Time ``steps`` steps of the paper's law on a dense packing of ``n`` discs (best of ``repeats``)."""
+    t0 = time.perf_counter()
+    st = dense_packing(n, rng=seed)
+    t_pack = time.perf_counter() - t0
+    res = _time_engine(st, threads, steps, warmup, repeats)
+    res["packing_s"] = round(t_pack, 3)
+    return res
+
+
+def lammps_twin(st: State) -> State:
+    """The benchmark packing as a code without reference overlaps (LAMMPS) can run it.
+
+    The same discs at the same places, every overlap elastic: the grown packing's own
+    overlaps (0.2% of a pair's radii in the median, at most ~1.4%) at the paper's
+    stiffness, so it is jammed under a pressure of tens of MPa rather than calm. It keeps
+    its contacts (3.6-3.7 per disc over a timed run at N = 2,500). Scaling the overlaps
+    down instead (shrinking each disc by its largest reference overlap, or all discs by
+    98% of the mean overlap) unjams it: 0.05 and 2.2 contacts per disc.
+    """
+    d = st.discs
+    return State(Discs.from_radii(d.xy.copy(), d.r.copy(), DENSITY), bodies=[b.copy() for b in st.bodies])
+
+
+def _box_walls(st: State) -> list[Wall]:
+    v = st.bodies[0].world_vertices()
+    (x0, y0), (x1, y1) = v.min(axis=0), v.max(axis=0)
+    return [Wall("x", lo=float(x0), hi=float(x1)), Wall("y", lo=float(y0), hi=float(y1))]
+
+
+_LOOP = re.compile(r"Loop time of (\S+) on (\d+) procs for (\d+) steps with (\d+) atoms")
+
+
+def bench_lammps(st: State, dt: float, steps: int, warmup: int, repeats: int, processes: int = 1) -> dict:
+    """Time LAMMPS on ``st`` like :func:`_time_engine`: a warm-up run, then ``repeats`` runs
+    of ``steps``; the rate is of LAMMPS's own loop time (set-up and read-in not counted)."""
+    law = paper_law()
+    with tempfile.TemporaryDirectory(prefix="rodshear-bench-lammps-") as tmp:
+        folder = Path(tmp)
+        deck = write_deck(folder, st, law, dt=dt, n_steps=warmup, walls=_box_walls(st), dump_every=max(1, warmup),
+                          thermo_every=max(1, warmup))
+        text = deck.read_text() + "undump frames\n" + f"thermo {steps}\n" + f"run {steps}\n" * max(1, repeats)
+        write_text(deck, text)
+        log_text, _ = run_lmp(folder, deck.name, processes=processes, hint="use fewer discs or steps")
+        frame = _parse_dump((folder / "dump.discs").read_text(), st.discs.n, st.discs.mass, st.discs.inertia, dt)[-1]
+    loops = [(float(m[1]), int(m[2]), int(m[3]), int(m[4])) for m in _LOOP.finditer(log_text)]
+    timed = loops[1:]
+    if len(timed) != max(1, repeats) or any(k != steps or n != st.discs.n for _, _, k, n in timed):
+        raise RuntimeError(f"unexpected LAMMPS log: loop lines {loops}")
+    best = min(t for t, _, _, _ in timed)
+    pairs = [float(x.split()[3]) for x in log_text.splitlines() if x.split()[:1] == [str(warmup)]]
+    return {
+        "particle_steps_per_s": st.discs.n * steps / best,
+        "particle_steps_per_s_median": st.discs.n * steps / float(np.median([t for t, _, _, _ in timed])),
+        "processes": timed[0][1],
+        "pair_contacts_per_particle_after_warmup": round(2.0 * pairs[0] / st.discs.n, 3) if pairs else None,
+        "kinetic_after_warmup": frame.kinetic_energy(),
+        "version": log_text.splitlines()[0].strip(),
+    }
+
+
+def bench_vs_lammps(n: int, steps: int, threads: int = 1, seed: int = 0, warmup: int = 2000, repeats: int = 5,
+                    processes: int = 1) -> dict:
+    """:func:`bench` and :func:`bench_lammps` on :func:`lammps_twin` of the packing."""
+    require_lammps()
+    st = lammps_twin(dense_packing(n, rng=seed))
+    res = _time_engine(st, threads, steps, warmup, repeats)
+    lmp = bench_lammps(st, res["dt"], steps, warmup, repeats, processes)
+    res["lammps"] = lmp
+    res["speedup_vs_lammps"] = round(res["particle_steps_per_s"] / lmp["particle_steps_per_s"], 3)
+    return res
 
 
 def main(argv=None) -> int:
@@ -175,16 +262,32 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=2500, help="number of discs")
     ap.add_argument("--steps", type=int, default=2000, help="timed steps per repeat")
     ap.add_argument("--repeats", type=int, default=5, help="repeats; the best is reported")
+    ap.add_argument("--warmup", type=int, default=2000, help="untimed steps before the timed ones")
     ap.add_argument("--threads", type=int, default=1, help="threads (numba OpenMP layer)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true", help="print one JSON line")
+    ap.add_argument("--vs-lammps", action="store_true",
+                    help="time LAMMPS (lmp) on the same state too (the packing without reference overlaps)")
+    ap.add_argument("--lammps-np", type=int, default=1, help="MPI processes of the LAMMPS run (mpirun -np)")
     args = ap.parse_args(argv)
-    res = bench(args.n, args.steps, args.threads, args.seed, repeats=args.repeats)
+    if args.vs_lammps:
+        try:
+            res = bench_vs_lammps(args.n, args.steps, args.threads, args.seed, warmup=args.warmup,
+                                  repeats=args.repeats, processes=args.lammps_np)
+        except DEMError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+    else:
+        res = bench(args.n, args.steps, args.threads, args.seed, warmup=args.warmup, repeats=args.repeats)
     if args.json:
         print(json.dumps(res))
     else:
         print(f"N={res['n']} threads={res['threads']}: {res['particle_steps_per_s'] / 1e6:.1f} M particle-steps/s, "
               f"{res['contacts_per_particle']:.2f} contacts/disc, compile+warm-up {res['compile_s']:.1f} s")
+        if "lammps" in res:
+            lmp = res["lammps"]
+            print(f"LAMMPS on {lmp['processes']} process(es), same state: {lmp['particle_steps_per_s'] / 1e6:.1f} M "
+                  f"particle-steps/s; rodshear is {res['speedup_vs_lammps']:.2f}x faster")
     return 0
 
 

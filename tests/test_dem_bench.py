@@ -4,6 +4,10 @@ running ``python -m dem.bench``, not in tests)."""
 from __future__ import annotations
 
 import json
+import shutil
+
+import numpy as np
+import pytest
 
 from dem import bench
 from dem.engine import Simulation
@@ -39,3 +43,49 @@ def test_the_benchmark_prints_one_json_line_with_the_promised_keys(capsys):
     assert (res["n"], res["steps"], res["threads"]) == (150, 20, 1)
     assert res["particle_steps_per_s"] > 0.0
     assert res["contacts_per_particle"] > 2.0
+
+
+needs_lmp = pytest.mark.skipif(shutil.which("lmp") is None,
+                               reason="LAMMPS binary `lmp` not on PATH (Debian: apt-get install lammps)")
+
+
+def test_the_lammps_twin_of_the_packing_stays_jammed_without_reference_overlaps():
+    st = bench.dense_packing(600, rng=0)
+    twin = bench.lammps_twin(st)
+    assert twin.contacts.n == 0                      # nothing LAMMPS could not start from
+    np.testing.assert_array_equal(twin.discs.xy, st.discs.xy)
+    np.testing.assert_array_equal(twin.discs.r, st.discs.r)
+    sim = Simulation(twin, paper_law(), gravity=(0.0, -9.81))
+    sim.run(n_steps=1)
+    counts = [sim.contacts_per_particle()]
+    for _ in range(4):
+        sim.run(n_steps=1000)
+        counts.append(sim.contacts_per_particle())
+    assert min(counts) >= 3.3, counts                # a dense packing for the whole timed run
+
+
+@pytest.mark.lammps
+@needs_lmp
+def test_the_lammps_comparison_times_both_codes_on_the_same_motion(capsys):
+    # the two codes are independent: after the same warm-up they agree on the motion only if
+    # the deck has the same discs, walls, law and step
+    assert bench.main(["--n", "300", "--steps", "200", "--warmup", "1000", "--repeats", "2", "--vs-lammps",
+                       "--json"]) == 0
+    res = json.loads(capsys.readouterr().out.strip())
+    lmp = res["lammps"]
+    assert lmp["processes"] == 1 and lmp["version"].startswith("LAMMPS")
+    assert res["particle_steps_per_s"] > 0 and lmp["particle_steps_per_s"] > 0
+    assert res["speedup_vs_lammps"] == pytest.approx(res["particle_steps_per_s"] / lmp["particle_steps_per_s"],
+                                                     rel=1e-3)
+    ours, theirs = res["pair_contacts_per_particle_after_warmup"], lmp["pair_contacts_per_particle_after_warmup"]
+    assert ours > 3.0 and abs(ours - theirs) <= 0.01 * ours
+    # LAMMPS starts from v + g dt / 2, exact only without contacts (dem.lammps): close, not equal
+    assert res["kinetic_after_warmup"] > 0
+    assert lmp["kinetic_after_warmup"] == pytest.approx(res["kinetic_after_warmup"], rel=0.02)
+
+
+def test_the_lammps_comparison_without_lammps_is_a_one_line_error(monkeypatch, capsys):
+    monkeypatch.setenv("RODSHEAR_LMP", "/nonexistent/lmp")
+    assert bench.main(["--n", "150", "--steps", "10", "--warmup", "10", "--repeats", "1", "--vs-lammps"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "lmp" in err[0] and "apt-get install lammps" in err[0]
