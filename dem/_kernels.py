@@ -575,8 +575,12 @@ def _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart
                 p += _U1
                 continue
             # coincident centres (d = 0) push along +y, without a branch: a branch here, never
-            # taken, cost ~10% of the loop
-            inv = 1.0 / max(d, 1e-300)
+            # taken, cost ~10% of the loop. 1/d as d * (1/d^2): the division runs beside the
+            # square root instead of after it, which shortens the chain to the normal; on the
+            # AMD EPYC (Zen 3) machine the loop ran 6% faster (N = 2,500, one thread, four
+            # alternating runs: 23.0-23.7 against 21.2-22.3 M particle-steps/s), on the Intel
+            # one it made no difference
+            inv = d * (1.0 / max(rsq, 1e-300))
             nx = dx * inv
             ny = dy * inv + (d == 0.0) * 1.0
             vrx = vx - PS[j8 + _U2]
