@@ -33,7 +33,7 @@ import numpy as np
 from dem.engine import Simulation
 from dem.errors import DEMError
 from dem.io import write_text
-from dem.lammps import Wall, _parse_dump, require_lammps, run_lmp, write_deck
+from dem.lammps import Wall, _parse_dump, _parse_thermo, require_lammps, run_lmp, write_deck
 from dem.model import KIND_DISC_DISC, Body, ContactLaw, ContactParams, Contacts, Discs, State, paper_law
 from dem.shear import cpu_model
 
@@ -232,14 +232,17 @@ def bench_lammps(st: State, dt: float, steps: int, warmup: int, repeats: int, pr
     loops = [(float(m[1]), int(m[2]), int(m[3]), int(m[4])) for m in _LOOP.finditer(log_text)]
     timed = loops[1:]
     if len(timed) != max(1, repeats) or any(k != steps or n != st.discs.n for _, _, k, n in timed):
-        raise RuntimeError(f"unexpected LAMMPS log: loop lines {loops}")
+        raise DEMError(f"LAMMPS's log does not show {max(1, repeats)} timed runs of {steps} steps with "
+                       f"{st.discs.n} atoms after the warm-up (its loop lines: {loops}); see log.lammps")
     best = min(t for t, _, _, _ in timed)
-    pairs = [float(x.split()[3]) for x in log_text.splitlines() if x.split()[:1] == [str(warmup)]]
+    thermo = _parse_thermo(log_text)
+    # the end of the warm-up run (the next run repeats that step in its first line)
+    pairs = thermo["pair_contacts"][np.flatnonzero(thermo["step"] == warmup)[0]]
     return {
         "particle_steps_per_s": st.discs.n * steps / best,
         "particle_steps_per_s_median": st.discs.n * steps / float(np.median([t for t, _, _, _ in timed])),
         "processes": timed[0][1],
-        "pair_contacts_per_particle_after_warmup": round(2.0 * pairs[0] / st.discs.n, 3) if pairs else None,
+        "pair_contacts_per_particle_after_warmup": round(2.0 * float(pairs) / st.discs.n, 3),
         "kinetic_after_warmup": frame.kinetic_energy(),
         "version": log_text.splitlines()[0].strip(),
     }
