@@ -1,8 +1,9 @@
-"""Shared fixtures: seeds, the Agg backend, and the ../shared/real_images skip."""
+"""Shared fixtures: seeds, the Agg backend, the ../shared/real_images and LAMMPS skips."""
 
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import matplotlib
@@ -24,8 +25,14 @@ if XDIST_WORKER and hasattr(os, "sched_setaffinity"):
 
 
 def pytest_collection_modifyitems(config, items):
-    """Under ``pytest -n``, tests that need both cores (two DEM threads) are skipped with the
-    command that runs them; the README's test command runs them in a second, serial pass."""
+    """Tests marked ``lammps`` are skipped where the ``lmp`` binary is missing. Under ``pytest
+    -n``, tests that need both cores (two DEM threads) are skipped with the command that runs
+    them; the README's test command runs them in a second, serial pass."""
+    if shutil.which("lmp") is None:
+        no_lmp = pytest.mark.skipif(True, reason="LAMMPS binary `lmp` not on PATH (Debian: apt-get install lammps)")
+        for item in items:
+            if "lammps" in item.keywords:
+                item.add_marker(no_lmp)
     if not XDIST_WORKER:
         return
     # a skipif put first: its reason, not that of the tests' own "needs 2 numba threads"
@@ -35,6 +42,7 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "both_cores" in item.keywords:
             item.add_marker(skip, append=False)
+
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 REAL_IMAGES = Path(os.environ.get("RODSHEAR_REAL_IMAGES", PROJECT_ROOT.parent / "shared" / "real_images"))

@@ -4,7 +4,6 @@ running ``python -m dem.bench``, not in tests)."""
 from __future__ import annotations
 
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -45,9 +44,6 @@ def test_the_benchmark_prints_one_json_line_with_the_promised_keys(capsys):
     assert res["contacts_per_particle"] > 2.0
 
 
-needs_lmp = pytest.mark.skipif(shutil.which("lmp") is None,
-                               reason="LAMMPS binary `lmp` not on PATH (Debian: apt-get install lammps)")
-
 
 def test_the_lammps_twin_of_the_packing_stays_jammed_without_reference_overlaps():
     st = bench.dense_packing(600, rng=0)
@@ -65,7 +61,6 @@ def test_the_lammps_twin_of_the_packing_stays_jammed_without_reference_overlaps(
 
 
 @pytest.mark.lammps
-@needs_lmp
 def test_the_lammps_comparison_times_both_codes_on_the_same_motion(capsys):
     # the two codes are independent: after the same warm-up they agree on the motion only if
     # the deck has the same discs, walls, law and step

@@ -9,7 +9,6 @@ acceptance asks for; the tight ones are asserted too, at values measured here wi
 from __future__ import annotations
 
 import math
-import shutil
 
 import numpy as np
 import pytest
@@ -20,9 +19,6 @@ from dem.errors import DEMError
 from dem.lammps import Wall, run_lammps, write_deck
 from dem.materials import stable_time_step
 from dem.model import KIND_DISC_DISC, Body, ContactLaw, Contacts, Discs, State, paper_law
-
-needs_lmp = pytest.mark.skipif(shutil.which("lmp") is None,
-                               reason="LAMMPS binary `lmp` not on PATH (Debian: apt-get install lammps)")
 
 R_SMALL, R_LARGE = 0.0025, 0.0045
 
@@ -78,7 +74,6 @@ def test_deck_refuses_what_lammps_cannot_do(tmp_path):
 # Collisions
 # --------------------------------------------------------------------------------------
 @pytest.mark.lammps
-@needs_lmp
 def test_disc_disc_oblique_collision_with_spin():
     law = paper_law()
     xy = np.array([[0.0, 0.0], [R_SMALL + R_LARGE + 1e-5, 0.003]])
@@ -100,7 +95,6 @@ def test_disc_disc_oblique_collision_with_spin():
 
 
 @pytest.mark.lammps
-@needs_lmp
 @pytest.mark.parametrize("vx, omega0", [(0.5, 400.0), (0.05, 2000.0)])
 def test_disc_wall_oblique_impact_with_spin(vx, omega0):
     law = paper_law()
@@ -151,7 +145,6 @@ def _loose_packing(n, width, phi, rng, gap=2e-6):
 
 
 @pytest.mark.lammps
-@needs_lmp
 def test_settling_transient_of_600_discs():
     rng = np.random.default_rng(6)
     width, n_disc = 0.2, 600

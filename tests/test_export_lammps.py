@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -71,9 +70,6 @@ from dem.settle import settle
 from dem.shear import ShearTest, corrected_ratio, dilatancy_rate, read_timeseries
 from imaging.packing import bidisperse_packing
 from pipeline.cli import main
-
-needs_lmp = pytest.mark.skipif(shutil.which("lmp") is None,
-                               reason="LAMMPS binary `lmp` not on PATH (Debian: apt-get install lammps)")
 
 WIDTH, HEIGHT = 0.12, 0.06
 DILATE = 3e-3          # the packing's overlaps are <= 4.4 um; 0.3 % opens >= 7 um between rods
@@ -226,7 +222,6 @@ def both_runs(specimen, tmp_path_factory):
 
 
 @pytest.mark.lammps
-@needs_lmp
 def test_deck_runs_and_keeps_every_rod_in_the_box(specimen, both_runs):
     state, app, _, _ = specimen
     deck, lmp, _, _ = both_runs
@@ -251,7 +246,6 @@ def test_deck_runs_and_keeps_every_rod_in_the_box(specimen, both_runs):
 
 
 @pytest.mark.lammps
-@needs_lmp
 def test_forces_are_per_metre_of_rod(specimen, both_runs):
     """Over the run, the box carries the rods' and the plate's weight and the surcharge, in N/m."""
     state, _, _, _ = specimen
@@ -264,7 +258,6 @@ def test_forces_are_per_metre_of_rod(specimen, both_runs):
 
 
 @pytest.mark.lammps
-@needs_lmp
 def test_apparent_ratio_matches_ours_over_the_first_millimetre(both_runs):
     _, lmp, ours, ours8 = both_runs
     x = ours["x_m"]
@@ -284,7 +277,6 @@ def test_apparent_ratio_matches_ours_over_the_first_millimetre(both_runs):
 
 
 @pytest.mark.lammps
-@needs_lmp
 def test_true_ratio_and_plane_contacts_match_ours_over_the_first_millimetre(both_runs):
     _, lmp, ours, ours8 = both_runs
     x = ours["x_m"]
@@ -309,7 +301,6 @@ def test_true_ratio_and_plane_contacts_match_ours_over_the_first_millimetre(both
 
 
 @pytest.mark.lammps
-@needs_lmp
 def test_corrected_ratio_and_dilatancy_as_ours(both_runs):
     _, lmp, ours, _ = both_runs
     x, y = lmp["x_m"], lmp["y_m"]
@@ -405,7 +396,6 @@ def test_cli_wall_spacing_sets_the_particle_rows(specimen, tmp_path):
 
 
 @pytest.mark.lammps
-@needs_lmp
 def test_cli_export_and_run(specimen, tmp_path, capsys):
     _, _, _, folder = specimen
     out = tmp_path / "deck"
