@@ -8,14 +8,16 @@ Array layouts (internal, N discs, P candidate pairs, W disc-feature candidates)
 * ``PS (N, 8)``: x, y, vx, vy, omega, r, theta, 1/m   (1/m = 0 for fixed discs)
 * ``FA (N, 8)``: force x, y, torque (accumulators; the other five columns pad a row to one
   64-byte cache line: with rows of 4 columns a step took 3-10% longer)
-* ghost buffers ``G (T, N, 8)``: FA-like forces a thread leaves for discs of later chunks,
-  ``GR (T, >= 2)`` the disc range each one holds (rows padded: one cache line per thread)
 * ``invI (N,)``: 1 / moment of inertia (0 for fixed discs)
-* pair list, CSR by row i, only j > i: ``nstart (N+1)``, ``nj (P)`` int32, ``H (P, 5)``
-  = tangential displacement s (m, along t = perp(n)), reference overlap delta0 (m), then
-  the energy terms of the last step still pending (PENDING, below): its normal and
-  tangential dashpot forces and tangential spring force (N/m). One array, not two: one
-  stream less through memory, ~6% faster at N = 40,000
+* pair list, CSR by row i, only j > i: ``nstart (N+1)``, ``nj (P)`` int32, and by column
+  (:func:`pair_index`): the row of each pair ``ni (P)`` int32, ``cstart (N+1)``, ``cp (P)``;
+  history ``HT (5, P)``, one row per quantity (the engine's ``H`` is its transpose, a view):
+  tangential displacement s (m, along t = perp(n)), reference overlap delta0 (m), then the
+  energy terms of the last step still pending (PENDING, below): its normal and tangential
+  dashpot forces and tangential spring force (N/m). Rows, not columns: the vectorized pair
+  pass loads and stores four consecutive pairs of each row at once (with (P, 5) it took
+  16% longer: 28.4 against 24.5 ns per disc-step at N = 2,500, one process)
+* per-pair forces ``F (4, P)`` (PAIR PASS, below)
 * wall candidates, CSR by disc: ``ws (N+1)``, ``WI (W, 12)`` int64 = kind (1 edge,
   2 corner), body, feature, four adjacent-feature slots of the same disc (-1 if none), then
   the feature's vertex indices i0, i1, i2 and has_prev, has_next (:func:`feature_vertices`,
@@ -34,7 +36,7 @@ Array layouts (internal, N discs, P candidate pairs, W disc-feature candidates)
 * law ``LAW (3, 5)`` = kn, ks, eta_n, eta_s, mu per contact type; ``FLG (4,)`` int64 =
   friction on elastic normal force, dashpot off while sliding, limit damping, wall arm
   r - delta/2
-* accumulators ``ACC (T, >= 8)`` (rows padded like GR): 0 external work, 1 viscous dissipation, 2 per-contact slip
+* accumulators ``ACC (T, >= 8)`` (rows padded to 128 bytes): 0 external work, 1 viscous dissipation, 2 per-contact slip
   dissipation estimate, 3 disc-disc contacts (last step), 4 disc-wall contacts (last step),
   5 max displacement^2 since rebuild, 6 max speed^2 (last step), 7 energy delivered to the
   tangential springs + sliders (step-mean velocities)
@@ -46,7 +48,7 @@ and v' its velocity before and after the step, so the dashpot and tangential-spr
 work is booked with the same step-mean velocity. Per contact, that is half of the
 force's power at the relative velocity of the step's start and half at the relative
 velocity of the next step's start. The kernels book the first half at once and keep the
-forces in H[:, 2:5] / WH[:, 9:12] to book the second half at the next step, with that step's
+forces in HT[2:5] / WH[:, 9:12] to book the second half at the next step, with that step's
 contact normal and lever arms: exact up to the rotation of the contact in one step.
 :func:`close_pending` books what is left when a run returns. Per-disc sums of the
 dashpot and spring forces (five more accumulator columns, the scheme until Dec 2026)
@@ -54,6 +56,24 @@ were exact but cost 15-20% of a step; on the settle-and-push run of
 ``tests/test_dem_energy.py`` the two schemes' viscous totals differ by 1e-5 of
 themselves and the balance errors are 6.85e-4 (sums) and 7.02e-4 (pending) of the energy
 that entered.
+
+A step in two passes (PAIR PASS, DISC PASS)
+-------------------------------------------
+The PAIR PASS (:func:`_pairs`) runs over the pair list as one flat loop, with no branch
+in its body: it writes each pair's force on i (F[0], F[1]), its torque on i (F[2]) and on
+j (F[3]) and updates the pair's history. LLVM vectorizes it (AVX2: four pairs at a time,
+the discs loaded lane by lane). The DISC PASS (:func:`_discs`) then sums, per disc, its
+wall forces, its row of F and minus its column of F, and integrates it. Each sum has a
+fixed order, so one and several threads give the same numbers to the last bit: threads
+own ranges of discs, and each does the pair pass of its discs' rows before a barrier and
+the disc pass of its discs after it.
+
+Until Dec 2026 a scalar loop did both in one pass: per row, forces on i accumulated in
+registers and forces on j were added into FA[j], and disc i was integrated right after
+its row (later chunks' forces went to per-thread ghost buffers). On the AMD EPYC (Zen 3)
+machine the two passes are faster although they store and reload every pair force: the
+old loop spent about a third of its instructions moving values between registers and
+the stack (~19 live values in 16 registers), and the flat loop has no per-row exit.
 """
 
 from __future__ import annotations
@@ -73,7 +93,7 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
 os.environ.setdefault("GOMP_SPINCOUNT", str(config.OMP_SPIN_COUNT))
 
 NACC = 8
-#: columns of the disc force accumulator FA (and of the ghost buffers G); 3 used
+#: columns of the disc force accumulator FA; 3 used
 NFA = 8
 #: columns of the body force buffers BF
 NBF = 3
@@ -88,6 +108,13 @@ NVW = 5
 #: change at round-off, ~1e-16 relative per operation) and signed-zero freedom ("nsz").
 #: Never "nnan"/"ninf": blow-up detection relies on NaN comparing false.
 FASTMATH = {"nsz", "contract"}
+#: flags of the pair pass: also "reassoc", which lets LLVM split its energy and contact-count
+#: sums into four partial sums, one per vector lane (the loop is not vectorized without it).
+#: The order of those sums is fixed by the code: runs stay deterministic.
+FASTMATH_PAIRS = FASTMATH | {"reassoc"}
+#: rows of the per-pair force buffer F (PAIR PASS): force on i along x and y, torque on
+#: i, torque on j
+NF = 4
 
 
 # --------------------------------------------------------------------------------------
@@ -451,255 +478,150 @@ _U2 = np.uint64(2)
 _U3 = np.uint64(3)
 _U4 = np.uint64(4)
 _U5 = np.uint64(5)
-_U6 = np.uint64(6)
-_U7 = np.uint64(7)
 _U8 = np.uint64(8)
-_UF = np.uint64(NFA)
 
 
-@njit(cache=True, error_model="numpy", fastmath=FASTMATH)
-def _rows(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, LAW, FLG, ACC):
-    """Pair forces of rows lo:hi; discs i >= fuse_from are integrated right after their row.
+def _njit_noalias(**options):
+    """``njit`` that also marks the kernel's array arguments as not overlapping (LLVM noalias).
 
-    Fusing is exact: row i holds only pairs j > i, so once row i is done all forces on
-    disc i are known -- unless a row of an earlier chunk (another thread) reaches disc
-    i; those "halo" discs (lo <= i < fuse_from) are integrated after the barrier by
-    :func:`_integrate_rows`. Forces on discs j >= hi go to the ghost buffer G[tid].
-    Returns the largest ghost index (-1 if none).
+    The pair loop reads discs through the index arrays ``ni``, ``nj``; without this mark
+    LLVM cannot rule out that a store into H or F changes a disc it reads later, and it
+    leaves the loop scalar. Numba has the flag (``Flags.noalias``) but no decorator option
+    for it; this adds the option. Where a numba version lacks either, the kernel is
+    compiled without the mark: the same results, unvectorized and slower. Only for
+    kernels whose arrays never share memory (every caller passes separate allocations).
+    """
+    try:
+        from numba.core import cpu, options as nb_options
 
-    The loop is compiled three times (:func:`_rows_impl` inlined with constant
-    arguments): the default law (LAMMPS's choices) with and without
-    ghost forces (the last chunk has none), and any other law. Constant options remove
-    their branches and the code they keep alive from the hot loop: ~15% of its time.
+        if not hasattr(cpu.CPUTargetOptions, "noalias"):
+            cpu.CPUTargetOptions.noalias = nb_options.TargetOptions.Mapping("noalias")
+        return njit(noalias=True, **options)
+    except (ImportError, AttributeError):  # pragma: no cover - other numba versions
+        return njit(**options)
+
+
+@_njit_noalias(cache=True, error_model="numpy", fastmath=FASTMATH_PAIRS)
+def _pairs(p0, p1, tid, dt, PSf, ni, nj, Hs, Hd, H0, H1, H2, F0, F1, F2, F3, LAW, FLG, ACC):
+    """Forces of the disc pairs p0:p1 into F (PAIR PASS in the module docstring).
+
+    Compiled twice (:func:`_pairs_impl` inlined with constant or run-time law options, as
+    in :func:`_walls`); both copies are vectorized, four pairs at a time.
     """
     if _default_friction(FLG):
-        if hi == PS2.shape[0]:
-            return _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, LAW,
-                              ACC, 0, 0, 1, False)
-        return _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, LAW, ACC,
-                          0, 0, 1, True)
-    return _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, LAW, ACC,
-                      FLG[0], FLG[1], FLG[2], True)
+        _pairs_impl(p0, p1, tid, dt, PSf, ni, nj, Hs, Hd, H0, H1, H2, F0, F1, F2, F3, LAW, ACC, 0, 0, 1)
+    else:
+        _pairs_impl(p0, p1, tid, dt, PSf, ni, nj, Hs, Hd, H0, H1, H2, F0, F1, F2, F3, LAW, ACC, FLG[0], FLG[1],
+                    FLG[2])
 
 
-@njit(inline="always", error_model="numpy", fastmath=FASTMATH)
-def _rows_impl(lo, hi, tid, fuse_from, dt, gx, gy, PS2, FA2, invI, XR, G, nstart, nj, H2, LAW, ACC, fric_el,
-               dash_off, limit, ghosts):
-    """The body of :func:`_rows`; ``ghosts`` False: no row reaches beyond ``hi``.
+@njit(inline="always", error_model="numpy", fastmath=FASTMATH_PAIRS)
+def _pairs_impl(p0, p1, tid, dt, PSf, ni, nj, Hs, Hd, H0, H1, H2, F0, F1, F2, F3, LAW, ACC, fric_el, dash_off,
+                limit):
+    """The body of :func:`_pairs`.
 
-    The hot loop indexes flat views with unsigned integers: a signed index costs a
-    negative-index fix-up and a run-time row stride costs a multiply on every access.
+    Branch-free, so that LLVM vectorizes it: a pair that is apart or inside its reference
+    overlap runs the same arithmetic with ``act = 0``, which zeroes its overlap, its
+    velocities in the law and its old spring, so every force it returns is exactly 0; it
+    then books what an opening contact books (its lost spring energy and its pending
+    energy terms) and clears its history. Indices are unsigned: a signed index carries a
+    negative-index fix-up that hides the address pattern from the vectorizer.
     """
-    PS = PS2.reshape(PS2.size)
-    FA = FA2.reshape(FA2.size)
-    H = H2.reshape(H2.size)
     kn = LAW[0, 0]
     ks = LAW[0, 1]
     eta_n = LAW[0, 2]
     eta_s = LAW[0, 3]
     mu = LAW[0, 4]
     hks = 0.5 * ks
-    gmax = -1
-    ncont = 0
     dfr = 0.0
     pv = 0.0
     pt = 0.0
-    md2 = ACC[tid, 5]
-    sp2 = ACC[tid, 6]
-    uhi = np.uint64(hi)
-    for i in range(lo, hi):
-        iu = np.uint64(i)
-        i8 = iu * _U8
-        i4 = iu * _UF
-        px = PS[i8]
-        py = PS[i8 + _U1]
-        vx = PS[i8 + _U2]
-        vy = PS[i8 + _U3]
-        w = PS[i8 + _U4]
-        r = PS[i8 + _U5]
-        fxi = 0.0
-        fyi = 0.0
-        ti = 0.0
-        p0 = np.uint64(nstart[iu])
-        p1 = np.uint64(nstart[iu + _U1])
-        p = p0
-        while p < p1:
-            ju = np.uint64(nj[p])
-            j8 = ju * _U8
-            p2 = p * _U5
-            p3 = p2 + _U2
-            dx = px - PS[j8]
-            dy = py - PS[j8 + _U1]
-            rj = PS[j8 + _U5]
-            rs = r + rj
-            rsq = _dist2(dx, dy)
-            if rsq >= rs * rs:
-                # apart: the spring's energy is lost, the reference overlap is gone
-                s_old = H[p2]
-                if s_old != 0.0:
-                    dfr += hks * s_old * s_old
-                    H[p2] = 0.0
-                if H[p2 + _U1] != 0.0:
-                    H[p2 + _U1] = 0.0
-                h0 = H[p3]
-                h1 = H[p3 + _U1]
-                h2 = H[p3 + _U2]
-                if h0 != 0.0 or h1 != 0.0 or h2 != 0.0:
-                    pv, pt = _book_pending(pv, pt, h0, h1, h2, dx, dy, vx - PS[j8 + _U2], vy - PS[j8 + _U3], r, w,
-                                           rj, PS[j8 + _U4])
-                    H[p3] = 0.0
-                    H[p3 + _U1] = 0.0
-                    H[p3 + _U2] = 0.0
-                p += _U1
-                continue
-            d = np.sqrt(rsq)
-            delta = rs - d
-            d0 = H[p2 + _U1]
-            if delta <= d0:
-                # inside the reference overlap: no force, and the reference follows the
-                # contact as it opens
-                H[p2 + _U1] = delta
-                s_old = H[p2]
-                if s_old != 0.0:
-                    dfr += hks * s_old * s_old
-                    H[p2] = 0.0
-                h0 = H[p3]
-                h1 = H[p3 + _U1]
-                h2 = H[p3 + _U2]
-                if h0 != 0.0 or h1 != 0.0 or h2 != 0.0:
-                    pv, pt = _book_pending(pv, pt, h0, h1, h2, dx, dy, vx - PS[j8 + _U2], vy - PS[j8 + _U3], r, w,
-                                           rj, PS[j8 + _U4])
-                    H[p3] = 0.0
-                    H[p3 + _U1] = 0.0
-                    H[p3 + _U2] = 0.0
-                p += _U1
-                continue
-            # coincident centres (d = 0) push along +y, without a branch: a branch here, never
-            # taken, cost ~10% of the loop. 1/d as d * (1/d^2): the division runs beside the
-            # square root instead of after it, which shortens the chain to the normal; on the
-            # AMD EPYC (Zen 3) machine the loop ran 6% faster (N = 2,500, one thread, four
-            # alternating runs: 23.0-23.7 against 21.2-22.3 M particle-steps/s), on the Intel
-            # one it made no difference
-            inv = d * (1.0 / max(rsq, 1e-300))
-            nx = dx * inv
-            ny = dy * inv + (d == 0.0) * 1.0
-            vrx = vx - PS[j8 + _U2]
-            vry = vy - PS[j8 + _U3]
-            wj = PS[j8 + _U4]
-            vn = vrx * nx + vry * ny
-            vtl = -vrx * ny + vry * nx
-            vt = vtl - (r * w + rj * wj)
-            fn, fdn, ft, fdt, s_new, dfric = contact_law(delta - d0, vn, vt, H[p2], kn, ks, eta_n, eta_s, mu,
-                                                         fric_el, dash_off, limit, dt)
-            H[p2] = s_new
-            dfr += dfric
-            ncont += 1
-            armi = r - 0.5 * delta
-            armj = rj - 0.5 * delta
-            # energy (PENDING in the module docstring): this step's dashpot and tangential-spring
-            # forces at the velocities of the step's start, and the previous step's forces at
-            # the same velocities
-            vta = vtl - (armi * w + armj * wj)
-            fsp = ft - fdt
-            pv += (fdn + H[p3]) * vn + (fdt + H[p3 + _U1]) * vta
-            pt += (fsp + H[p3 + _U2]) * vta
-            H[p3] = fdn
-            H[p3 + _U1] = fdt
-            H[p3 + _U2] = fsp
-            fx = fn * nx - ft * ny
-            fy = fn * ny + ft * nx
-            fxi += fx
-            fyi += fy
-            ti -= armi * ft
-            if not ghosts or ju < uhi:
-                j4 = ju * _UF
-                FA[j4] -= fx
-                FA[j4 + _U1] -= fy
-                FA[j4 + _U2] -= armj * ft
-            else:
-                j = nj[p]
-                G[tid, j, 0] -= fx
-                G[tid, j, 1] -= fy
-                G[tid, j, 2] -= armj * ft
-                if j > gmax:
-                    gmax = j
-            p += _U1
-        if i >= fuse_from:
-            # ---- symplectic Euler of disc i (velocity, then position)
-            fxi += FA[i4]
-            fyi += FA[i4 + _U1]
-            ti += FA[i4 + _U2]
-            im = PS[i8 + _U7]
-            if im > 0.0:
-                vx1 = vx + dt * (fxi * im + gx)
-                vy1 = vy + dt * (fyi * im + gy)
-                w1 = w + dt * ti * invI[iu]
-            else:
-                vx1 = 0.0
-                vy1 = 0.0
-                w1 = 0.0
-            PS[i8 + _U2] = vx1
-            PS[i8 + _U3] = vy1
-            PS[i8 + _U4] = w1
-            x = px + dt * vx1
-            y = py + dt * vy1
-            PS[i8] = x
-            PS[i8 + _U1] = y
-            PS[i8 + _U6] += dt * w1
-            FA[i4] = 0.0
-            FA[i4 + _U1] = 0.0
-            FA[i4 + _U2] = 0.0
-            ddx = x - XR[iu, 0]
-            ddy = y - XR[iu, 1]
-            dd = ddx * ddx + ddy * ddy
-            if dd > md2:
-                md2 = dd
-            sp = vx1 * vx1 + vy1 * vy1
-            if not (sp <= sp2):
-                sp2 = sp
-        else:
-            FA[i4] += fxi
-            FA[i4 + _U1] += fyi
-            FA[i4 + _U2] += ti
+    ncont = 0
+    for p in range(p0, p1):
+        pu = np.uint64(p)
+        i8 = np.uint64(ni[pu]) * _U8
+        j8 = np.uint64(nj[pu]) * _U8
+        dx = PSf[i8] - PSf[j8]
+        dy = PSf[i8 + _U1] - PSf[j8 + _U1]
+        r = PSf[i8 + _U5]
+        rj = PSf[j8 + _U5]
+        rsq = _dist2(dx, dy)
+        d = np.sqrt(rsq)
+        delta = (r + rj) - d
+        # the reference overlap: gone once apart, following the overlap down while inside it
+        d0 = max(0.0, min(Hd[pu], delta))
+        Hd[pu] = d0
+        on = delta > d0
+        act = 1.0 if on else 0.0
+        # coincident centres (d = 0) push along +y. 1/d as d * (1/d^2): the division runs
+        # beside the square root instead of after it
+        inv = d * (1.0 / max(rsq, 1e-300))
+        nx = dx * inv
+        ny = dy * inv + (1.0 if d == 0.0 else 0.0)
+        vrx = PSf[i8 + _U2] - PSf[j8 + _U2]
+        vry = PSf[i8 + _U3] - PSf[j8 + _U3]
+        w = PSf[i8 + _U4]
+        wj = PSf[j8 + _U4]
+        vn = vrx * nx + vry * ny
+        vtl = -vrx * ny + vry * nx
+        vt = vtl - (r * w + rj * wj)
+        s_old = Hs[pu]
+        fn, fdn, ft, fdt, s_new, dfric = contact_law((delta - d0) * act, vn * act, vt * act, s_old * act, kn, ks,
+                                                     eta_n, eta_s, mu, fric_el, dash_off, limit, dt)
+        Hs[pu] = s_new
+        # slip, and the spring energy a contact loses when it opens
+        dfr += dfric + hks * s_old * s_old * (1.0 - act)
+        ncont += on
+        armi = r - 0.5 * delta
+        armj = rj - 0.5 * delta
+        # energy (PENDING in the module docstring): this step's dashpot and tangential-spring
+        # forces at the velocities of the step's start, and the previous step's forces at
+        # the same velocities
+        vta = vtl - (armi * w + armj * wj)
+        fsp = ft - fdt
+        pv += (fdn + H0[pu]) * vn + (fdt + H1[pu]) * vta
+        pt += (fsp + H2[pu]) * vta
+        H0[pu] = fdn
+        H1[pu] = fdt
+        H2[pu] = fsp
+        F0[pu] = fn * nx - ft * ny
+        F1[pu] = fn * ny + ft * nx
+        F2[pu] = -armi * ft
+        F3[pu] = -armj * ft
     ACC[tid, 1] -= 0.5 * dt * pv
     ACC[tid, 7] -= 0.5 * dt * pt
     ACC[tid, 2] += dfr
     ACC[tid, 3] += ncont
-    ACC[tid, 5] = md2
-    ACC[tid, 6] = sp2
-    return gmax
 
 
-@njit(cache=True, error_model="numpy")
-def _integrate_rows(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC):
-    """Symplectic Euler of discs lo:hi after adding the ghost forces other threads left for them.
+@njit(cache=True, error_model="numpy", fastmath=FASTMATH)
+def _discs(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, nstart, cstart, cp, F, ACC):
+    """Symplectic Euler of discs lo:hi (DISC PASS in the module docstring).
 
-    The lines of these discs were written by other cores during the step: a first pass
-    requests them all (BOUNDARY LINES in :func:`_thread_steps`), so they arrive together."""
-    T = GR.shape[0]
-    NG = G.shape[1]
+    A disc's force is its wall forces (FA), the pair forces of its row of the pair list
+    (pairs p with ni[p] = i) and minus those of its column (pairs with nj[p] = i, listed
+    in ``cp[cstart[i]:cstart[i + 1]]``), always summed in that order.
+    """
     md2 = ACC[tid, 5]
     sp2 = ACC[tid, 6]
     for i in range(lo, hi):
-        _sync.prefetch_write(FA, i * NFA)
-        _sync.prefetch_write(PS, i * 8)
-        for u in range(T):
-            if GR[u, 0] <= i and i <= GR[u, 1]:
-                _sync.prefetch_write(G, (u * NG + i) * NFA)
-    for i in range(lo, hi):
-        for u in range(T):
-            if GR[u, 0] <= i and i <= GR[u, 1]:
-                for k in range(3):
-                    FA[i, k] += G[u, i, k]
-                    G[u, i, k] = 0.0
-        vx = PS[i, 2]
-        vy = PS[i, 3]
-        w = PS[i, 4]
+        fx = FA[i, 0]
+        fy = FA[i, 1]
+        t = FA[i, 2]
+        for p in range(nstart[i], nstart[i + 1]):
+            fx += F[0, p]
+            fy += F[1, p]
+            t += F[2, p]
+        for q in range(cstart[i], cstart[i + 1]):
+            p = cp[q]
+            fx -= F[0, p]
+            fy -= F[1, p]
+            t += F[3, p]
         im = PS[i, 7]
         if im > 0.0:
-            vx1 = vx + dt * (FA[i, 0] * im + gx)
-            vy1 = vy + dt * (FA[i, 1] * im + gy)
-            w1 = w + dt * FA[i, 2] * invI[i]
+            vx1 = PS[i, 2] + dt * (fx * im + gx)
+            vy1 = PS[i, 3] + dt * (fy * im + gy)
+            w1 = PS[i, 4] + dt * t * invI[i]
         else:
             vx1 = 0.0
             vy1 = 0.0
@@ -712,8 +634,9 @@ def _integrate_rows(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC):
         PS[i, 0] = x
         PS[i, 1] = y
         PS[i, 6] += dt * w1
-        for k in range(3):
-            FA[i, k] = 0.0
+        FA[i, 0] = 0.0
+        FA[i, 1] = 0.0
+        FA[i, 2] = 0.0
         ddx = x - XR[i, 0]
         ddy = y - XR[i, 1]
         dd = ddx * ddx + ddy * ddy
@@ -724,6 +647,38 @@ def _integrate_rows(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC):
             sp2 = sp
     ACC[tid, 5] = md2
     ACC[tid, 6] = sp2
+
+
+@njit(cache=True)
+def pair_index(nstart, nj):
+    """The row of every pair (``ni``, int32) and the pair list by column: ``cstart (N+1)``,
+    ``cp`` (the pairs of column j, ascending, are ``cp[cstart[j]:cstart[j + 1]]``)."""
+    N = nstart.shape[0] - 1
+    P = nj.shape[0]
+    ni = np.empty(P, np.int32)
+    cstart = np.zeros(N + 1, np.int64)
+    for i in range(N):
+        for p in range(nstart[i], nstart[i + 1]):
+            ni[p] = i
+            cstart[nj[p] + 1] += 1
+    for i in range(N):
+        cstart[i + 1] += cstart[i]
+    fill = cstart[:-1].copy()
+    cp = np.empty(P, np.int64)
+    for p in range(P):
+        j = nj[p]
+        cp[fill[j]] = p
+        fill[j] += 1
+    return ni, cstart, cp
+
+
+@njit(cache=True, error_model="numpy")
+def _force_passes(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC, nstart, nj, HT, ni,
+                  F):
+    """Wall forces of discs lo:hi and pair forces of their rows (the work before the barrier)."""
+    _walls(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
+    _pairs(nstart[lo], nstart[hi], tid, dt, PS.reshape(PS.size), ni, nj, HT[0], HT[1], HT[2], HT[3], HT[4], F[0],
+           F[1], F[2], F[3], LAW, FLG, ACC)
 
 
 @njit(cache=True)
@@ -819,15 +774,15 @@ def _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC):
 # Step loops
 # --------------------------------------------------------------------------------------
 @njit(error_model="numpy")
-def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, ws, wd, WI, WH,
-               BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC):
-    """Run up to nsteps fused steps on one thread.
+def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, HT, ni, cstart, cp, F, ws, wd, WI, WH,
+               BP, BV, BI, BM, VL, VW, VR, BF, BFS, LAW, FLG, ACC):
+    """Run up to nsteps steps on one thread.
 
     Returns (steps_done, status): 0 finished, 1 lists need a rebuild, 2 blow-up.
 
     Not cached on disk, unlike the kernels it calls: compiled in each process (~0.2 s),
     ``python -m dem.bench --n 2500`` ran 31.8-32.4 M particle-steps/s; loaded from
-    numba's cache, the same object code ran 28.1-28.2 M (numba 0.68, this machine).
+    numba's cache, the same object code ran 28.1-28.2 M (numba 0.68, Intel machine).
     """
     N = PS.shape[0]
     # a typed zero, not the literal 0: numba compiles a kernel called with a literal as a
@@ -837,8 +792,9 @@ def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H,
         BF[:] = 0.0
         for k in range(3, 7):
             ACC[0, k] = 0.0
-        _walls(zero, N, zero, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
-        _rows(zero, N, zero, zero, dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H, LAW, FLG, ACC)
+        _force_passes(zero, N, zero, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC, nstart, nj, HT,
+                      ni, F)
+        _discs(zero, N, zero, dt, gx, gy, PS, FA, invI, XR, nstart, cstart, cp, F, ACC)
         bd = _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC)
         if not (ACC[0, 6] <= vmax2):
             return step + 1, 2
@@ -849,61 +805,31 @@ def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H,
 
 
 @njit(cache=True, error_model="numpy")
-def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, ws, wd, WI, WH, BP, BV, BI,
-                  BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks, fuse, GR, SYNC, MS, BD):
+def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, HT, ni, cstart, cp, F, ws, wd,
+                  WI, WH, BP, BV, BI, BM, VL, VW, VR, BF, BFS, LAW, FLG, ACC, chunks, SYNC, MS, BD):
     """The steps of thread t in :func:`run_parallel`; returns (steps_done, status) like run_serial.
 
-    Per step: rows of its chunk (forces on later chunks' discs go to its ghost buffer) |
-    barrier | its halo discs, with the ghost forces of earlier threads; thread 0 also
-    moves the bodies | barrier | every thread takes the same decision to go on, rebuild
-    or stop from the per-thread maxima. MS and BD alternate between two slots by step
-    parity, so a thread writing step n+1's values never overwrites what a slower one is
-    still reading for step n.
-
-    BOUNDARY LINES: the cache lines of a chunk's halo discs move between the cores every
-    step (the thread before it writes their ghost forces and integrates half of them, the
-    owner reads their state and adds their row forces). They are prefetched at the step's
-    start, where the wall loop hides the transfer, and again before the halo integration
-    (:func:`_integrate_rows`). ``python -m dem.bench --n 600 --threads 2``, five or six
-    runs each, alternating: 42.9-44.7 M particle-steps/s without prefetches, 47.0-50.0 M
-    with those at the step's start, 46.7-51.2 M with both (in other runs of all three
-    variants, 34-39 M: the two cores of this machine are not always equally free).
+    Per step: wall forces of its discs and pair forces of its rows | barrier | its discs
+    (their columns hold pairs of other threads' rows, complete now); thread 0 also moves
+    the bodies | barrier | every thread takes the same decision to go on, rebuild or stop
+    from the per-thread maxima. MS and BD alternate between two slots by step parity, so
+    a thread writing step n+1's values never overwrites what a slower one is still
+    reading for step n.
     """
     T = chunks.shape[0] - 1
     lo = chunks[t]
     hi = chunks[t + 1]
     nb = BF.shape[1]
-    NG = G.shape[1]
-    # the halo of chunk t is shared with thread t-1 (which left most of its ghost forces):
-    # discs lo:h0 are thread t-1's to integrate, h0:fuse[t] this thread's, and so are
-    # hi:h1, the first part of the next chunk's halo (f1 its end)
-    h0 = (lo + fuse[t]) // 2 if t > 0 else lo
-    f1 = fuse[t + 1] if t + 1 < T else hi
-    h1 = (hi + f1) // 2
     for step in range(nsteps):
-        # the discs at the boundaries with the neighbouring chunks were last written by the
-        # other core (BOUNDARY LINES, above): start fetching them now, the wall loop runs
-        # while they come
-        for i in range(lo, fuse[t]):
-            _sync.prefetch_write(FA, i * NFA)
-        for i in range(lo, h0):
-            _sync.prefetch_read(PS, i * 8)
-        for i in range(h1, f1):
-            _sync.prefetch_read(PS, i * 8)
-            _sync.prefetch_write(G, (t * NG + i) * NFA)
         for b in range(nb):
             for k in range(NBF):
                 BF[t, b, k] = 0.0
         for k in range(3, 7):
             ACC[t, k] = 0.0
-        _walls(lo, hi, t, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
-        g = _rows(lo, hi, t, fuse[t], dt, gx, gy, PS, FA, invI, XR, G, nstart, nj, H, LAW, FLG, ACC)
-        GR[t, 0] = hi
-        GR[t, 1] = g
+        _force_passes(lo, hi, t, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC, nstart, nj, HT, ni,
+                      F)
         _sync.barrier(SYNC, T)
-        _integrate_rows(h0, fuse[t], t, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC)
-        if t + 1 < T:
-            _integrate_rows(hi, h1, t, dt, gx, gy, PS, FA, invI, XR, G, GR, ACC)
+        _discs(lo, hi, t, dt, gx, gy, PS, FA, invI, XR, nstart, cstart, cp, F, ACC)
         par = step & 1
         MS[par, t, 0] = ACC[t, 5]
         MS[par, t, 1] = ACC[t, 6]
@@ -925,16 +851,15 @@ def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, 
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def run_parallel(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, H, ws, wd, WI, WH,
-                 BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG, ACC, chunks, fuse, GR, max_spins):
+def run_parallel(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, HT, ni, cstart, cp, F, ws, wd, WI,
+                 WH, BP, BV, BI, BM, VL, VW, VR, BF, BFS, LAW, FLG, ACC, chunks, max_spins):
     """Like :func:`run_serial` on T = len(chunks) - 1 threads, in one parallel region.
 
-    Thread t owns rows chunks[t]:chunks[t+1] and integrates each of its discs right
-    after its row, except the halo discs chunks[t]:fuse[t] that rows of earlier chunks
-    reach; forces on discs beyond its rows go to its ghost buffer G[t] (range GR[t]).
-    The threads stay in the region for all the steps and meet at two barriers per step
-    (:func:`_thread_steps`). Status 3: the threads did not all start within
-    ``max_spins`` spins (nothing was changed; run the steps on one thread instead).
+    Thread t owns discs chunks[t]:chunks[t+1]: their wall contacts, the pairs of their
+    rows and their integration. The threads stay in the region for all the steps and
+    meet at two barriers per step (:func:`_thread_steps`). Status 3: the threads did not
+    all start within ``max_spins`` spins (nothing was changed; run the steps on one
+    thread instead).
     """
     T = chunks.shape[0] - 1
     SYNC = np.zeros(_sync.NSYNC, np.int64)
@@ -946,8 +871,8 @@ def run_parallel(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, 
             # np.int64: the loop index is typed int64 in one pass and uint64 in another, and
             # each type compiled its own copy of every kernel below (~40 s on a cold cache)
             done, status = _thread_steps(np.int64(t), nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart,
-                                         nj, H, ws, wd, WI, WH, BP, BV, BI, BM, VL, VW, VR, BF, BFS, G, LAW, FLG,
-                                         ACC, chunks, fuse, GR, SYNC, MS, BD)
+                                         nj, HT, ni, cstart, cp, F, ws, wd, WI, WH, BP, BV, BI, BM, VL, VW, VR, BF,
+                                         BFS, LAW, FLG, ACC, chunks, SYNC, MS, BD)
             OUT[t, 0] = done
             OUT[t, 1] = status
         else:
@@ -957,59 +882,51 @@ def run_parallel(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, 
 
 
 @njit(cache=True)
-def halo_ends(chunks, nstart, nj):
-    """First disc of each chunk that no row of an earlier chunk reaches (fuse[t])."""
-    T = chunks.shape[0] - 1
-    fuse = np.empty(T, np.int64)
-    reach = -1
-    for t in range(T):
-        lo = chunks[t]
-        hi = chunks[t + 1]
-        f = lo
-        if reach >= lo:
-            f = min(reach + 1, hi)
-        fuse[t] = f
-        for i in range(lo, hi):
-            for p in range(nstart[i], nstart[i + 1]):
-                if nj[p] > reach:
-                    reach = nj[p]
-    return fuse
-
-
-@njit(cache=True)
-def force_pass(dt, PS, FA, nstart, nj, H, ws, WI, WH, BP, BV, BI, VW, BF, G, LAW, FLG, ACC):
-    """One force evaluation without integration (for tests): fills FA, BF, updates H, WH."""
-    XR = np.zeros((PS.shape[0], 2))
-    _walls(0, PS.shape[0], 0, dt, PS, FA, ws, wall_discs(ws), WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
-    _rows(0, PS.shape[0], 0, PS.shape[0], dt, 0.0, 0.0, PS, FA, PS[:, 7].copy(), XR, G, nstart, nj, H, LAW, FLG,
-          ACC)
+def force_pass(dt, PS, FA, nstart, nj, H, ws, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC):
+    """One force evaluation without integration (for tests): fills FA (walls and pairs), BF,
+    updates H (P, NH) and WH."""
+    N = PS.shape[0]
+    HT = np.ascontiguousarray(H.T)
+    ni, cstart, cp = pair_index(nstart, nj)
+    F = np.zeros((NF, nj.shape[0]))
+    _force_passes(0, N, 0, dt, PS, FA, ws, wall_discs(ws), WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC, nstart, nj,
+                  HT, ni, F)
+    for i in range(N):
+        for p in range(nstart[i], nstart[i + 1]):
+            FA[i, 0] += F[0, p]
+            FA[i, 1] += F[1, p]
+            FA[i, 2] += F[2, p]
+        for q in range(cstart[i], cstart[i + 1]):
+            p = cp[q]
+            FA[i, 0] -= F[0, p]
+            FA[i, 1] -= F[1, p]
+            FA[i, 2] += F[3, p]
+    H[:] = HT.T
 
 
 @njit(cache=True, error_model="numpy", fastmath=FASTMATH)
-def close_pending(dt, PS, nstart, nj, H, ws, WI, WH, BP, BV, BI, VW, FLG, ACC):
+def close_pending(dt, PS, nstart, nj, HT, ws, WI, WH, BP, BV, BI, VW, FLG, ACC):
     """Book the energy terms still pending (PENDING in the module docstring) with the current
     velocities and clear them.
 
     Exactly what the next step would add first, so runs split into kernel calls book the
     same energy as one call; the lists and the saved state then carry nothing pending.
     """
-    Hf = H.reshape(H.size)
     pv = 0.0
     pt = 0.0
     arm_c = FLG[3]
     for i in range(PS.shape[0]):
         for p in range(nstart[i], nstart[i + 1]):
             j = nj[p]
-            p3 = np.uint64(p * NH + 2)
-            h0 = Hf[p3]
-            h1 = Hf[p3 + np.uint64(1)]
-            h2 = Hf[p3 + np.uint64(2)]
+            h0 = HT[2, p]
+            h1 = HT[3, p]
+            h2 = HT[4, p]
             if h0 != 0.0 or h1 != 0.0 or h2 != 0.0:
                 pv, pt = _book_pending(pv, pt, h0, h1, h2, PS[i, 0] - PS[j, 0], PS[i, 1] - PS[j, 1],
                                        PS[i, 2] - PS[j, 2], PS[i, 3] - PS[j, 3], PS[i, 5], PS[i, 4], PS[j, 5], PS[j, 4])
-                Hf[p3] = 0.0
-                Hf[p3 + np.uint64(1)] = 0.0
-                Hf[p3 + np.uint64(2)] = 0.0
+                HT[2, p] = 0.0
+                HT[3, p] = 0.0
+                HT[4, p] = 0.0
         for q in range(ws[i], ws[i + 1]):
             b = WI[q, 1]
             touching, delta, nx, ny, cx, cy = candidate_geometry(WI, VW, q, PS[i, 0], PS[i, 1], PS[i, 5])
@@ -1060,8 +977,8 @@ def _cell_index(cx, cy, ncx, ncy):
     """Cell number in the order of the lists: along the shorter side first.
 
     Threads take contiguous ranges of this order, so the boundary between two threads'
-    discs runs across the specimen's shorter side and the halo of discs both reach
-    (integrated after the barrier, see :func:`_thread_steps`) is as small as it can be:
+    discs runs across the specimen's shorter side and the pairs whose forces cross it
+    (a disc's column holding pairs of the other thread's rows) are as few as they can be:
     on the 20 cm x 10 cm default specimen about 30 discs instead of 60.
     """
     if ncx > ncy:
@@ -1105,10 +1022,11 @@ def cell_order(PS, cell):
 
 
 @njit(cache=True)
-def build_pairs(PS, order, cstart, ncx, ncy, x0, y0, cell, skin, old_nstart, old_nj, old_H):
+def build_pairs(PS, order, cstart, ncx, ncy, x0, y0, cell, skin, old_nstart, old_nj, old_HT):
     """Half pair list (j > i) in the new order, with history carried over from the old list.
 
     ``PS`` is already in the new order; ``order[k]`` is the old index of new disc k.
+    Returns (nstart, nj, HT) with the history by rows, ``HT (NH, P)``.
     """
     N = PS.shape[0]
     nstart = np.zeros(N + 1, np.int64)
@@ -1118,7 +1036,7 @@ def build_pairs(PS, order, cstart, ncx, ncy, x0, y0, cell, skin, old_nstart, old
                 nstart[a + 1] += nstart[a]
             P = nstart[N]
             nj = np.empty(P, np.int32)
-            H = np.zeros((P, NH))
+            HT = np.zeros((NH, P))
             fill = nstart[:-1].copy()
         for a in range(N):
             xa = PS[a, 0]
@@ -1151,9 +1069,9 @@ def build_pairs(PS, order, cstart, ncx, ncy, x0, y0, cell, skin, old_nstart, old
                                     op = _find_pair(old_nstart, old_nj, ob, oa)
                                     sign = -1.0
                                 if op >= 0:
-                                    H[p, 0] = sign * old_H[op, 0]
-                                    H[p, 1] = old_H[op, 1]
-    return nstart, nj, H
+                                    HT[0, p] = sign * old_HT[0, op]
+                                    HT[1, p] = old_HT[1, op]
+    return nstart, nj, HT
 
 
 @njit(cache=True)

@@ -1,4 +1,4 @@
-"""Atomic integers, a spinning barrier and cache prefetches for compiled code (numba has none of them).
+"""Atomic integers and a spinning barrier for compiled code (numba has neither).
 
 :func:`dem._kernels.run_parallel` keeps its threads inside one parallel region for a
 whole run of steps and meets at :func:`barrier` twice per step: a barrier costs ~0.25 us
@@ -84,33 +84,6 @@ def cpu_relax(typingctx):
         return context.get_dummy_value()
 
     return sig, codegen
-
-
-def _make_prefetch(rw):
-    @intrinsic
-    def prefetch(typingctx, arr, idx):
-        sig = types.void(arr, types.intp)
-
-        def codegen(context, builder, signature, args):
-            a = context.make_array(signature.args[0])(context, builder, args[0])
-            ptr = builder.gep(a.data, [args[1]])
-            i32 = ir.IntType(32)
-            fnty = ir.FunctionType(ir.VoidType(), [ptr.type, i32, i32, i32])
-            fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.prefetch.p0")
-            # rw, locality 3 (keep in all cache levels), data cache
-            builder.call(fn, [ptr, ir.Constant(i32, rw), ir.Constant(i32, 3), ir.Constant(i32, 1)])
-            return context.get_dummy_value()
-
-        return sig, codegen
-
-    return prefetch
-
-
-#: ``prefetch_read(arr, k)``: start loading the cache line of element k of the flat
-#: (C-contiguous) array, to read it; nothing else changes.
-prefetch_read = _make_prefetch(0)
-#: ``prefetch_write(arr, k)``: the same, taking the line for writing (ownership at once).
-prefetch_write = _make_prefetch(1)
 
 
 @njit(cache=True)

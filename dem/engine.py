@@ -205,7 +205,7 @@ class Simulation:
     skin : float, optional
         Verlet skin of the neighbour lists, m. Default ``config.SKIN_FRACTION * r_min``.
     threads : int
-        Threads for the step kernel (numba OpenMP layer). 1 runs the fused serial kernel.
+        Threads for the step kernel (numba OpenMP layer). 1 runs the serial kernel.
     energy_warn : float
         Relative energy-balance error above which :meth:`check_energy` warns.
     """
@@ -300,15 +300,13 @@ class Simulation:
         # empty "old" lists for the first build
         self.nstart = np.zeros(n + 1, np.int64)
         self.nj = np.zeros(0, np.int32)
-        self.H = np.zeros((0, K.NH))
+        self.HT = np.zeros((K.NH, 0))
+        self.H = self.HT.T
         self.ws = np.zeros(n + 1, np.int64)
         self.wd = np.zeros(0, np.int64)
         self.WI = np.zeros((0, K.NWI), np.int64)
         self.WH = np.zeros((0, K.NWH))
-        self.G = np.zeros((self.threads, n if self.threads > 1 else 1, K.NFA))
-        self.GR = np.zeros((self.threads, 16), np.int64)  # 2 used, padded like ACC
         self.chunks = np.array([0, n], np.int64)
-        self.fuse = np.zeros(1, np.int64)
 
     def _rebuild(self, first: bool = False):
         rmax = float(self.PS[:, 5].max())
@@ -322,8 +320,12 @@ class Simulation:
         if first:
             self.nstart = np.zeros(order.shape[0] + 1, np.int64)
             self.ws = np.zeros(order.shape[0] + 1, np.int64)
-        self.nstart, self.nj, self.H = K.build_pairs(self.PS, np.where(ordr < 0, 0, ordr), cstart, ncx, ncy, x0, y0,
-                                                     cell, self.skin, self.nstart, self.nj, self.H)
+        self.nstart, self.nj, self.HT = K.build_pairs(self.PS, np.where(ordr < 0, 0, ordr), cstart, ncx, ncy, x0,
+                                                      y0, cell, self.skin, self.nstart, self.nj, self.HT)
+        #: the pair history as (P, NH) rows, a view of HT
+        self.H = self.HT.T
+        self.ni, self.cstart, self.cp = K.pair_index(self.nstart, self.nj)
+        self.F = np.zeros((K.NF, self.nj.shape[0]))
         self.ws, self.WI, self.WH = K.build_walls(self.PS, ordr, self.skin, self.BI, self.VW, self.ws, self.WI,
                                                   self.WH)
         self.wd = K.wall_discs(self.ws)
@@ -332,7 +334,6 @@ class Simulation:
         self.XR = np.ascontiguousarray(self.PS[:, 0:2])
         self.VR = self.VW.copy()
         self.FA[:] = 0.0
-        self.G[:] = 0.0
         self._set_chunks()
         self.n_rebuilds += 1
 
@@ -341,7 +342,6 @@ class Simulation:
         T = self.threads
         if T == 1:
             self.chunks = np.array([0, n], np.int64)
-            self.fuse = np.zeros(1, np.int64)
             return
         # balance rows by their work: one unit per disc and per candidate pair, and
         # config.WALL_CANDIDATE_COST units per disc-wall candidate
@@ -349,7 +349,6 @@ class Simulation:
         targets = cost[-1] * np.arange(1, T) / T
         cuts = np.searchsorted(cost, targets) + 1
         self.chunks = np.concatenate([[0], cuts, [n]]).astype(np.int64)
-        self.fuse = K.halo_ends(self.chunks, self.nstart, self.nj)
 
     def _import_contacts(self, c: Contacts):
         if c.n == 0:
@@ -457,11 +456,11 @@ class Simulation:
 
     def _kernel(self, nsteps, gx, gy):
         args = (nsteps, self.dt, gx, gy, self.skin, self._vmax2, self.PS, self.FA, self.invI, self.XR, self.nstart,
-                self.nj, self.H, self.ws, self.wd, self.WI, self.WH, self.BP, self.BV, self.BI, self.BM,
-                self.VL, self.VW, self.VR, self.BF, self.BFS, self.G, self.LAW, self.FLG, self.ACC)
+                self.nj, self.HT, self.ni, self.cstart, self.cp, self.F, self.ws, self.wd, self.WI, self.WH, self.BP,
+                self.BV, self.BI, self.BM, self.VL, self.VW, self.VR, self.BF, self.BFS, self.LAW, self.FLG, self.ACC)
         ran = False
         if self.threads > 1:
-            nd, status = K.run_parallel(*args, self.chunks, self.fuse, self.GR, self.rendezvous_spins)
+            nd, status = K.run_parallel(*args, self.chunks, self.rendezvous_spins)
             ran = status != 3
             if not ran:
                 # the threads did not all start (nothing was changed): these steps on one thread
@@ -472,7 +471,7 @@ class Simulation:
         if not ran:
             nd, status = K.run_serial(*args)
         # the energy terms the next step would book first (see dem._kernels, PENDING)
-        K.close_pending(self.dt, self.PS, self.nstart, self.nj, self.H, self.ws, self.WI, self.WH, self.BP, self.BV,
+        K.close_pending(self.dt, self.PS, self.nstart, self.nj, self.HT, self.ws, self.WI, self.WH, self.BP, self.BV,
                         self.BI, self.VW, self.FLG, self.ACC)
         return nd, status
 

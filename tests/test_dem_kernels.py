@@ -63,9 +63,8 @@ def _run_both(sim, law, rotate_history=0.0, seed=0):
     WH = sim.WH.copy()
     BF = np.zeros((1, len(sim.BP), K.NBF))
     ACC = np.zeros((1, K.NACC))
-    G = np.zeros((1, 1, K.NFA))
     flags = law.flags()
-    K.force_pass(dt, PS, FA, sim.nstart, sim.nj, H, sim.ws, sim.WI, WH, sim.BP, sim.BV, sim.BI, sim.VW, BF, G,
+    K.force_pass(dt, PS, FA, sim.nstart, sim.nj, H, sim.ws, sim.WI, WH, sim.BP, sim.BV, sim.BI, sim.VW, BF,
                  law.table(), flags, ACC)
     # reference on the same candidates
     n = PS.shape[0]
@@ -153,7 +152,7 @@ def test_zero_overlap_and_delta0_exerts_no_force():
     FA = np.zeros_like(sim.FA)
     BF = np.zeros((1, 0, K.NBF))
     K.force_pass(1e-8, sim.PS.copy(), FA, sim.nstart, sim.nj, sim.H.copy(), sim.ws, sim.WI, sim.WH.copy(), sim.BP,
-                 sim.BV, sim.BI, sim.VW, BF, np.zeros((1, 1, K.NFA)), LAW.table(), LAW.flags(), np.zeros((1, K.NACC)))
+                 sim.BV, sim.BI, sim.VW, BF, LAW.table(), LAW.flags(), np.zeros((1, K.NACC)))
     # exactly touching pair (0, 1) and the delta0 pair (0, 2) are force-free: without delta0
     # the 0.2 mm overlap would push with kn * delta = 1.8e6 N/m; rounding leaves < 1e-6 N/m
     assert np.abs(FA).max() < 1e-6
@@ -183,9 +182,11 @@ def test_two_threads_reproduce_the_serial_run():
         sim.run(n_steps=300)
         out.append((sim.positions(), sim.angular_velocities(), sim.body_forces(), sim.energy()))
     (p1, w1, b1, e1), (p2, w2, b2, e2) = out
-    scale = np.abs(p1).max()
-    np.testing.assert_allclose(p2, p1, rtol=0, atol=1e-14 * scale)
-    np.testing.assert_allclose(w2, w1, rtol=1e-9, atol=1e-12 * np.abs(w1).max())
+    # every disc's force is summed in one fixed order whatever the threads (dem._kernels,
+    # PAIR PASS): the discs move the same to the last bit; the body forces and energy sums
+    # are added per thread, so they agree to round-off
+    assert np.array_equal(p2, p1)
+    assert np.array_equal(w2, w1)
     np.testing.assert_allclose(b2, b1, rtol=1e-9, atol=1e-9 * np.abs(b1).max())
     assert e2["viscous"] == pytest.approx(e1["viscous"], rel=1e-9)
 
