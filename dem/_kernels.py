@@ -473,6 +473,19 @@ def _dist2(dx, dy):
     return dx * dx + dy * dy
 
 
+@njit("float64(float64, float64, float64)", cache=True)
+def _overlap(r, rj, d):
+    """(r + rj) - d, rounded as written, even inside the pair pass.
+
+    Compiled eagerly with its own (default) flags, like :func:`_dist2`: with the pair
+    pass's "reassoc" LLVM may compute r + (rj - d), which differs in the last bit, and a
+    reference overlap delta0 taken from an overlap rounded as written then no longer
+    cancels it (a "force-free" contact pushed at 1e-14 m/s in
+    ``tests/test_settle_shear.py::test_reference_overlaps_exert_no_force``).
+    """
+    return (r + rj) - d
+
+
 _U1 = np.uint64(1)
 _U2 = np.uint64(2)
 _U3 = np.uint64(3)
@@ -547,7 +560,7 @@ def _pairs_impl(p0, p1, tid, dt, PSf, ni, nj, Hs, Hd, H0, H1, H2, F0, F1, F2, F3
         rj = PSf[j8 + _U5]
         rsq = _dist2(dx, dy)
         d = np.sqrt(rsq)
-        delta = (r + rj) - d
+        delta = _overlap(r, rj, d)
         # the reference overlap: gone once apart, following the overlap down while inside it
         d0 = max(0.0, min(Hd[pu], delta))
         Hd[pu] = d0
