@@ -242,7 +242,11 @@ def test_sigterm_or_ctrl_c_stops_the_workers_at_once_and_says_how_to_go_on(case,
     _assert_no_orphan(kids)
     assert proc.returncode == 128 + sig
     assert _stage(out, "shear_phi16").get("completed") is False  # stopped, not waited for
-    lines = (tmp_path / "err.txt").read_text().strip().splitlines()
+    text = (tmp_path / "err.txt").read_text()
+    assert "Traceback" not in text
+    # a stage that finished before the signal may have logged its warnings (the 8-degree
+    # test's inertial number at 0.04 m/s); apart from those, one line
+    lines = [ln for ln in text.strip().splitlines() if not ln.startswith("WARNING: ")]
     what = "interrupted" if sig == signal.SIGINT else "stopped by SIGTERM"
     assert lines == [f"rodshear run: {what}; run the same command again to go on: finished stages are kept "
                      "and the shear tests resume from their last checkpoint"]
