@@ -191,16 +191,10 @@ def _pair_lag_velocities(dx, dy, vrx, vry, r, w, rj, wj):
 
 @njit(cache=True, inline="always", fastmath=FASTMATH)
 def _book_pending(pv, pt, h0, h1, h2, dx, dy, vrx, vry, r, w, rj, wj):
-    """Add a pair's pending energy terms (h0, h1, h2 = H[p, 2:5]) to the power sums (pv, pt);
-    the caller clears them. Scalars only: an array argument of an inlined function leaves
-    reference-count calls in the loop, and a call, even on a path seldom taken, makes the
-    loop keep its values on the stack instead of in registers. Callers test first that
-    there are any: with H passed in and the test inside, the pair loop ran ~12% slower
-    (``python -m dem.bench``, N = 2,500: 28.5 against 32.5 M); with scalars and the test
-    inside, returning a flag for the caller to clear, 0.05-0.4 ns per disc-step slower in
-    each of 6 alternating runs. The two no-force branches of :func:`_rows_impl` therefore
-    each keep their own load-test-book-clear block: one merged branch took 31.3 against
-    29.4-29.8 ns."""
+    """Add a pair's pending energy terms (h0, h1, h2 = HT[2:5, p]) to the power sums (pv, pt);
+    the caller clears them (:func:`close_pending`; the pair pass books them in its own
+    branch-free arithmetic). Scalars only: an array argument of an inlined function leaves
+    reference-count calls in the loop."""
     vn, vta = _pair_lag_velocities(dx, dy, vrx, vry, r, w, rj, wj)
     return pv + (h0 * vn + h1 * vta), pt + h2 * vta
 
@@ -336,9 +330,9 @@ def _walls(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG
 
     ``wd``: the discs that have wall candidates, ascending (most discs have none).
 
-    A loop of its own: inside the pair loop, the extra stores and branches cost the pair
-    kernel half of its speed. Compiled for the default law (constant options, as in
-    :func:`_rows`) and for any other.
+    A loop of its own: inside the scalar pair loop of 2026 the extra stores and branches cost
+    that kernel half of its speed. Compiled for the default law (constant options, as in
+    :func:`_pairs`) and for any other.
     """
     if _default_friction(FLG) and FLG[3] == 0:
         _walls_impl(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, ACC, 0, 0, 1, 0)
@@ -502,7 +496,8 @@ def _njit_noalias(**options):
     leaves the loop scalar. Numba has the flag (``Flags.noalias``) but no decorator option
     for it; this adds the option. Where a numba version lacks either, the kernel is
     compiled without the mark: the same results, unvectorized and slower. Only for
-    kernels whose arrays never share memory (every caller passes separate allocations).
+    kernels whose array arguments never overlap in memory (the rows of HT and of F are
+    slices of one array each, but distinct bytes, which is all the mark promises).
     """
     try:
         from numba.core import cpu, options as nb_options
