@@ -663,21 +663,11 @@ def pair_index(nstart, nj):
     """The row of every pair (``ni``, int32) and the pair list by column: ``cstart (N+1)``,
     ``cp`` (the pairs of column j, ascending, are ``cp[cstart[j]:cstart[j + 1]]``)."""
     N = nstart.shape[0] - 1
-    P = nj.shape[0]
-    ni = np.empty(P, np.int32)
-    cstart = np.zeros(N + 1, np.int64)
+    ni = np.empty(nj.shape[0], np.int32)
     for i in range(N):
         for p in range(nstart[i], nstart[i + 1]):
             ni[p] = i
-            cstart[nj[p] + 1] += 1
-    for i in range(N):
-        cstart[i + 1] += cstart[i]
-    fill = cstart[:-1].copy()
-    cp = np.empty(P, np.int64)
-    for p in range(P):
-        j = nj[p]
-        cp[fill[j]] = p
-        fill[j] += 1
+    cp, cstart = _counting_sort(nj, N)
     return ni, cstart, cp
 
 
@@ -1011,23 +1001,30 @@ def cell_order(PS, cell):
     ncx = int((x1 - x0) / cell) + 1
     ncy = int((y1 - y0) / cell) + 1
     cid = np.empty(N, np.int64)
-    ncell = ncx * ncy
-    count = np.zeros(ncell + 1, np.int64)
     for i in range(N):
         cx = min(int((PS[i, 0] - x0) / cell), ncx - 1)
         cy = min(int((PS[i, 1] - y0) / cell), ncy - 1)
-        c = _cell_index(cx, cy, ncx, ncy)
-        cid[i] = c
-        count[c + 1] += 1
-    for c in range(ncell):
-        count[c + 1] += count[c]
-    fill = count[:-1].copy()
-    order = np.empty(N, np.int64)
-    for i in range(N):
-        c = cid[i]
-        order[fill[c]] = i
-        fill[c] += 1
+        cid[i] = _cell_index(cx, cy, ncx, ncy)
+    order, count = _counting_sort(cid, ncx * ncy)
     return order, count, ncx, ncy, x0, y0
+
+
+@njit(cache=True)
+def _counting_sort(keys, nbins):
+    """Stable counting sort of integer keys in [0, nbins): (order, start), the items of bin b,
+    ascending, being ``order[start[b]:start[b + 1]]``."""
+    start = np.zeros(nbins + 1, np.int64)
+    for k in range(keys.shape[0]):
+        start[keys[k] + 1] += 1
+    for b in range(nbins):
+        start[b + 1] += start[b]
+    fill = start[:-1].copy()
+    order = np.empty(keys.shape[0], np.int64)
+    for k in range(keys.shape[0]):
+        b = keys[k]
+        order[fill[b]] = k
+        fill[b] += 1
+    return order, start
 
 
 @njit(cache=True)
