@@ -603,6 +603,26 @@ def _pairs_impl(p0, p1, tid, dt, PSf, ni, nj, Hs, Hd, H0, H1, H2, F0, F1, F2, F3
     ACC[tid, 3] += ncont
 
 
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FASTMATH)
+def _disc_force(i, FA, nstart, cstart, cp, F):
+    """Force x, y and torque on disc i: its wall forces (FA), plus its row of F, minus its
+    column (DISC PASS in the module docstring), in that order. Inlined: called, the disc
+    pass took 27.1 ns per disc against 10.4 (N = 2,500, one process)."""
+    fx = FA[i, 0]
+    fy = FA[i, 1]
+    t = FA[i, 2]
+    for p in range(nstart[i], nstart[i + 1]):
+        fx += F[0, p]
+        fy += F[1, p]
+        t += F[2, p]
+    for q in range(cstart[i], cstart[i + 1]):
+        p = cp[q]
+        fx -= F[0, p]
+        fy -= F[1, p]
+        t += F[3, p]
+    return fx, fy, t
+
+
 @njit(cache=True, error_model="numpy", fastmath=FASTMATH)
 def _discs(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, nstart, cstart, cp, F, ACC):
     """Symplectic Euler of discs lo:hi (DISC PASS in the module docstring).
@@ -614,18 +634,7 @@ def _discs(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, nstart, cstart, cp, F, ACC
     md2 = ACC[tid, 5]
     sp2 = ACC[tid, 6]
     for i in range(lo, hi):
-        fx = FA[i, 0]
-        fy = FA[i, 1]
-        t = FA[i, 2]
-        for p in range(nstart[i], nstart[i + 1]):
-            fx += F[0, p]
-            fy += F[1, p]
-            t += F[2, p]
-        for q in range(cstart[i], cstart[i + 1]):
-            p = cp[q]
-            fx -= F[0, p]
-            fy -= F[1, p]
-            t += F[3, p]
+        fx, fy, t = _disc_force(i, FA, nstart, cstart, cp, F)
         im = PS[i, 7]
         if im > 0.0:
             vx1 = PS[i, 2] + dt * (fx * im + gx)
@@ -891,15 +900,7 @@ def force_pass(dt, PS, FA, nstart, nj, H, ws, WI, WH, BP, BV, BI, VW, BF, LAW, F
     _force_passes(0, N, 0, dt, PS, FA, ws, wall_discs(ws), WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC, nstart, nj,
                   HT, ni, F)
     for i in range(N):
-        for p in range(nstart[i], nstart[i + 1]):
-            FA[i, 0] += F[0, p]
-            FA[i, 1] += F[1, p]
-            FA[i, 2] += F[2, p]
-        for q in range(cstart[i], cstart[i + 1]):
-            p = cp[q]
-            FA[i, 0] -= F[0, p]
-            FA[i, 1] -= F[1, p]
-            FA[i, 2] += F[3, p]
+        FA[i, 0], FA[i, 1], FA[i, 2] = _disc_force(i, FA, nstart, cstart, cp, F)
     H[:] = HT.T
 
 

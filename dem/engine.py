@@ -301,12 +301,16 @@ class Simulation:
         self.nstart = np.zeros(n + 1, np.int64)
         self.nj = np.zeros(0, np.int32)
         self.HT = np.zeros((K.NH, 0))
-        self.H = self.HT.T
         self.ws = np.zeros(n + 1, np.int64)
         self.wd = np.zeros(0, np.int64)
         self.WI = np.zeros((0, K.NWI), np.int64)
         self.WH = np.zeros((0, K.NWH))
         self.chunks = np.array([0, n], np.int64)
+
+    @property
+    def H(self) -> np.ndarray:
+        """The pair history as (P, NH) rows: a view of ``HT``, so writes into it reach the kernels."""
+        return self.HT.T
 
     def _rebuild(self, first: bool = False):
         rmax = float(self.PS[:, 5].max())
@@ -322,8 +326,6 @@ class Simulation:
             self.ws = np.zeros(order.shape[0] + 1, np.int64)
         self.nstart, self.nj, self.HT = K.build_pairs(self.PS, np.where(ordr < 0, 0, ordr), cstart, ncx, ncy, x0,
                                                       y0, cell, self.skin, self.nstart, self.nj, self.HT)
-        #: the pair history as (P, NH) rows, a view of HT
-        self.H = self.HT.T
         self.ni, self.cstart, self.cp = K.pair_index(self.nstart, self.nj)
         self.F = np.zeros((K.NF, self.nj.shape[0]))
         self.ws, self.WI, self.WH = K.build_walls(self.PS, ordr, self.skin, self.BI, self.VW, self.ws, self.WI,
