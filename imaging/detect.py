@@ -168,6 +168,18 @@ def flatten(grey: np.ndarray, r_max_px: float) -> np.ndarray:
 # ----------------------------------------------------------------------------------------
 # seeds
 # ----------------------------------------------------------------------------------------
+def exact_distance(mask: np.ndarray) -> np.ndarray:
+    """Euclidean distance of every nonzero pixel to the nearest zero pixel [px], float32.
+
+    OpenCV's precise transform is exact but for its last step: with one thread its square
+    root differs by one ulp from call to call (the same mask gives different seeds). The
+    squared distances are integers, so rounding them back and taking the root here gives
+    the exact transform, the same on every call.
+    """
+    dt = cv2.distanceTransform(np.ascontiguousarray(mask, np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return np.sqrt(np.rint(dt.astype(np.float64) ** 2)).astype(np.float32)
+
+
 def find_seeds(mask: np.ndarray, min_dt_px: float, close_px: float = 0.0, fill_area_px: float = 0.0,
                fill_thin_px: float = 0.0, max_dt_px: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
     """One seed per face blob (touching faces split) from distance-transform maxima.
@@ -207,7 +219,7 @@ def find_seeds(mask: np.ndarray, min_dt_px: float, close_px: float = 0.0, fill_a
         nlab, lab, stats, _ = cv2.connectedComponentsWithStats(1 - m, connectivity=4)
         fill = stats[:, cv2.CC_STAT_AREA] < fill_area_px
         if fill_thin_px > 0:
-            dt_dark = cv2.distanceTransform(1 - m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+            dt_dark = exact_distance(1 - m)
             thick = ndimage.maximum(dt_dark, lab, index=np.arange(nlab))
             fill |= np.asarray(thick) < fill_thin_px
         # holes touching the photo border are open gaps
@@ -215,7 +227,7 @@ def find_seeds(mask: np.ndarray, min_dt_px: float, close_px: float = 0.0, fill_a
         fill[border] = False
         fill[0] = False  # label 0 = the face pixels themselves
         m = np.where(fill[lab], 1, m).astype(np.uint8)
-    dt = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    dt = exact_distance(m)
     dts = cv2.GaussianBlur(dt, (0, 0), 0.7)
     dil = cv2.dilate(dts, np.ones((3, 3), np.uint8))
     cand = (dts >= dil - 1e-6) & (dt >= min_dt_px) & (dt <= max_dt_px)

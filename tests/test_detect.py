@@ -72,6 +72,43 @@ def test_accuracy_60px_per_cm(photo60):
     _check(m, recall=0.999, centre=0.10, marker=0.5)
 
 
+def test_the_distance_transform_is_exact_and_the_same_on_every_call():
+    """OpenCV's precise transform wobbles by one ulp between calls with one thread; ours
+    equals SciPy's exact Euclidean transform on every call."""
+    import cv2
+    from scipy import ndimage
+
+    from imaging.detect import exact_distance
+
+    rng = np.random.default_rng(3)
+    mask = cv2.morphologyEx((rng.random((240, 360)) > 0.02).astype(np.uint8), cv2.MORPH_OPEN, np.ones((9, 9), np.uint8))
+    truth = ndimage.distance_transform_edt(mask).astype(np.float32)
+    n = cv2.getNumThreads()
+    try:
+        for threads in (1, 1, 1, n, n):
+            cv2.setNumThreads(threads)
+            assert np.array_equal(exact_distance(mask), truth)
+    finally:
+        cv2.setNumThreads(n)
+
+
+def test_the_same_photo_gives_the_same_rods_on_every_call(photo30):
+    """Deterministic: the same photo gives the same numbers to the last bit, whatever
+    OpenCV's thread count (a one-ulp wobble had moved one rod by 0.009 px between calls)."""
+    import cv2
+
+    n = cv2.getNumThreads()
+    try:
+        runs = []
+        for threads in (1, 1, 1, n):
+            cv2.setNumThreads(threads)
+            runs.append(detect(photo30.image, px_per_cm=30.0, distortion=photo30.lens.k))
+    finally:
+        cv2.setNumThreads(n)
+    for res in runs[1:]:
+        assert np.array_equal(res.xy_px, runs[0].xy_px) and np.array_equal(res.r_px, runs[0].r_px)
+
+
 def test_physical_frame_matches_truth(photo60):
     """x_m, y_m (undistorted, origin at the inner bottom-left corner) agree with the input."""
     res = detect(photo60.image, px_per_cm=60.0, distortion=photo60.lens.k)
