@@ -174,7 +174,9 @@ def exact_distance(mask: np.ndarray) -> np.ndarray:
     OpenCV's precise transform is exact but for its last step: with one thread its square
     root differs by one ulp from call to call (the same mask gives different seeds). The
     squared distances are integers, so rounding them back and taking the root here gives
-    the exact transform, the same on every call.
+    the exact transform, the same on every call (a root one ulp off still rounds back to its
+    integer up to distances of 1,365 px, checked for every integer; a rod's face is far
+    smaller).
     """
     dt = cv2.distanceTransform(np.ascontiguousarray(mask, np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     return np.sqrt(np.rint(dt.astype(np.float64) ** 2)).astype(np.float32)
