@@ -9,6 +9,9 @@ contact constants and gravity. Prints one line (JSON with ``--json``) with ``n, 
 threads, contacts_per_particle, particle_steps_per_s`` and ``compile_s`` (first-call
 compile and set-up, not counted in the rate).
 
+``--passes`` (one thread) adds ``ns_per_disc_step``: the whole step and, timed pass by pass
+from Python, its walls and pair pass and its disc pass (:func:`pass_times`).
+
 ``--vs-lammps`` times LAMMPS (``lmp``, ``pair granular`` with the same law, ``fix
 wall/gran`` walls on the box's sides, ``--lammps-np`` MPI processes) and the engine on one
 state: the packing without its reference overlaps (LAMMPS has none; :func:`lammps_twin`).
@@ -138,8 +141,9 @@ def dense_packing(n: int, rng=0, target_cpp: float = 3.5, residual: float = 0.02
     return State(Discs.from_radii(xy_real, r_final, DENSITY), bodies=[box], contacts=contacts)
 
 
-def _time_engine(st: State, threads: int, steps: int, warmup: int, repeats: int) -> dict:
-    """Run ``warmup`` steps, then time ``repeats`` runs of ``steps`` (wall and CPU time)."""
+def _time_engine(st: State, threads: int, steps: int, warmup: int, repeats: int) -> tuple[dict, Simulation]:
+    """Run ``warmup`` steps, then time ``repeats`` runs of ``steps`` (wall and CPU time).
+    Returns the figures and the simulation, as the last run left it."""
     t0 = time.perf_counter()
     sim = Simulation(st, paper_law(), gravity=(0.0, -9.81), threads=threads)
     sim.run(n_steps=warmup)
@@ -181,16 +185,74 @@ def _time_engine(st: State, threads: int, steps: int, warmup: int, repeats: int)
         # the motion after the warm-up, to compare with another code's run (--vs-lammps)
         "pair_contacts_per_particle_after_warmup": round(2.0 * pairs / n, 3),
         "kinetic_after_warmup": ke,
-    }
+    }, sim
 
 
-def bench(n: int, steps: int, threads: int = 1, seed: int = 0, warmup: int = 2000, repeats: int = 5) -> dict:
-    """Time ``steps`` steps of the paper's law on a dense packing of ``n`` discs (best of ``repeats``)."""
+def pass_times(sim: Simulation, steps: int) -> dict:
+    """Nanoseconds per disc-step of each pass of a one-thread step (``--passes``).
+
+    Runs ``steps`` steps of ``sim`` pass by pass from Python (walls and pair pass, disc pass,
+    bodies: what :func:`dem._kernels.run_serial` does in one call) and times the two passes
+    over the discs with ``perf_counter``; the cost of calling each on an empty range of discs
+    is measured the same way and taken off. The median step is reported; the rest of a step
+    (bodies, the checks) is what the whole step's time leaves. The energy terms of these steps
+    are not closed: use ``sim`` for nothing else afterwards.
+    """
+    from dem import _kernels as K
+
+    s = sim
+    n = s.PS.shape[0]
+    gx, gy = float(s.gravity[0]), float(s.gravity[1])
+    zero = np.int64(0)
+
+    def forces(lo, hi):
+        K._force_passes(lo, hi, zero, s.dt, s.PS, s.FA, s.ws, s.wd, s.WI, s.WH, s.BP, s.BV, s.BI, s.VW, s.BF, s.LAW,
+                        s.FLG, s.ACC, s.nstart, s.nj, s.HT, s.ni, s.F)
+
+    def discs(lo, hi):
+        K._discs(lo, hi, zero, s.dt, gx, gy, s.PS, s.FA, s.invI, s.XR, s.nstart, s.cstart, s.cp, s.F, s.ACC)
+
+    def clock(f, lo, hi):
+        t0 = time.perf_counter()
+        f(lo, hi)
+        return time.perf_counter() - t0
+
+    # an empty range: the calls' own cost (argument checks, dispatch)
+    idle_f = float(np.median([clock(forces, zero, zero) for _ in range(200)]))
+    idle_d = float(np.median([clock(discs, zero, zero) for _ in range(200)]))
+    tf, td = [], []
+    N = np.int64(n)
+    for _ in range(max(1, steps)):
+        s.BF[:] = 0.0
+        s.ACC[0, 3:7] = 0.0
+        tf.append(clock(forces, zero, N) - idle_f)
+        td.append(clock(discs, zero, N) - idle_d)
+        bd = K._bodies_step(s.dt, gx, gy, s.BP, s.BV, s.BI, s.BM, s.VL, s.VW, s.VR, s.BF, s.BFS, s.ACC)
+        md = math.sqrt(s.ACC[0, 5])
+        if 2.0 * md >= s.skin or md + bd >= s.skin:
+            s._rebuild()
+    per = 1e9 / n
+    return {"walls_and_pairs": round(float(np.median(tf)) * per, 2), "discs": round(float(np.median(td)) * per, 2),
+            "call_overhead_us": round((idle_f + idle_d) * 1e6, 2)}
+
+
+def bench(n: int, steps: int, threads: int = 1, seed: int = 0, warmup: int = 2000, repeats: int = 5,
+          passes: bool = False) -> dict:
+    """Time ``steps`` steps of the paper's law on a dense packing of ``n`` discs (best of ``repeats``).
+
+    With ``passes`` (one thread only) the result also has ``ns_per_disc_step``: the whole
+    step (from the best repeat) and each of its passes (:func:`pass_times`, ``steps`` more
+    steps).
+    """
+    if passes and threads != 1:
+        raise DEMError(f"--passes times the passes of one thread; run it with --threads 1 (not {threads})")
     t0 = time.perf_counter()
     st = dense_packing(n, rng=seed)
     t_pack = time.perf_counter() - t0
-    res = _time_engine(st, threads, steps, warmup, repeats)
+    res, sim = _time_engine(st, threads, steps, warmup, repeats)
     res["packing_s"] = round(t_pack, 3)
+    if passes:
+        res["ns_per_disc_step"] = {"step": round(1e9 / res["particle_steps_per_s"], 2), **pass_times(sim, steps)}
     return res
 
 
@@ -253,7 +315,7 @@ def bench_vs_lammps(n: int, steps: int, threads: int = 1, seed: int = 0, warmup:
     """:func:`bench` and :func:`bench_lammps` on :func:`lammps_twin` of the packing."""
     require_lammps()
     st = lammps_twin(dense_packing(n, rng=seed))
-    res = _time_engine(st, threads, steps, warmup, repeats)
+    res, _ = _time_engine(st, threads, steps, warmup, repeats)
     lmp = bench_lammps(st, res["dt"], steps, warmup, repeats, processes)
     res["lammps"] = lmp
     res["speedup_vs_lammps"] = round(res["particle_steps_per_s"] / lmp["particle_steps_per_s"], 3)
@@ -272,21 +334,31 @@ def main(argv=None) -> int:
     ap.add_argument("--vs-lammps", action="store_true",
                     help="time LAMMPS (lmp) on the same state too (the packing without reference overlaps)")
     ap.add_argument("--lammps-np", type=int, default=1, help="MPI processes of the LAMMPS run (mpirun -np)")
+    ap.add_argument("--passes", action="store_true",
+                    help="also time the passes of a step (one thread): ns per disc-step of the walls and pair "
+                         "pass and of the disc pass")
     args = ap.parse_args(argv)
-    if args.vs_lammps:
-        try:
+    try:
+        if args.vs_lammps:
+            if args.passes:
+                raise DEMError("--passes and --vs-lammps time different states; run them separately")
             res = bench_vs_lammps(args.n, args.steps, args.threads, args.seed, warmup=args.warmup,
                                   repeats=args.repeats, processes=args.lammps_np)
-        except DEMError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 1
-    else:
-        res = bench(args.n, args.steps, args.threads, args.seed, warmup=args.warmup, repeats=args.repeats)
+        else:
+            res = bench(args.n, args.steps, args.threads, args.seed, warmup=args.warmup, repeats=args.repeats,
+                        passes=args.passes)
+    except DEMError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     if args.json:
         print(json.dumps(res))
     else:
         print(f"N={res['n']} threads={res['threads']}: {res['particle_steps_per_s'] / 1e6:.1f} M particle-steps/s, "
               f"{res['contacts_per_particle']:.2f} contacts/disc, compile+warm-up {res['compile_s']:.1f} s")
+        if "ns_per_disc_step" in res:
+            t = res["ns_per_disc_step"]
+            print(f"ns per disc-step: step {t['step']:.1f} = walls and pairs {t['walls_and_pairs']:.1f} + discs "
+                  f"{t['discs']:.1f} + the rest (bodies, checks)")
         if "lammps" in res:
             lmp = res["lammps"]
             print(f"LAMMPS on {lmp['processes']} process(es), same state: {lmp['particle_steps_per_s'] / 1e6:.1f} M "

@@ -79,6 +79,29 @@ def test_the_lammps_comparison_times_both_codes_on_the_same_motion(capsys):
     assert lmp["kinetic_after_warmup"] == pytest.approx(res["kinetic_after_warmup"], rel=0.02)
 
 
+def test_the_passes_timed_one_by_one_make_the_engines_steps():
+    # --passes times the passes of a step called one by one from Python: they must be the
+    # engine's steps (the same discs at the same places to the last bit), or the figures
+    # would time something else
+    st = bench.dense_packing(300, rng=0)
+    engine = Simulation(st, paper_law(), gravity=(0.0, -9.81))
+    by_pass = Simulation(st, paper_law(), gravity=(0.0, -9.81))
+    engine.run(n_steps=60)
+    t = bench.pass_times(by_pass, 60)
+    assert np.array_equal(engine.positions(), by_pass.positions())
+    assert np.array_equal(engine.angles(), by_pass.angles())
+    assert np.abs(by_pass.positions() - st.discs.xy).max() > 0.0  # they moved
+    assert t["walls_and_pairs"] > 0.0 and t["discs"] > 0.0
+
+
+@pytest.mark.parametrize("extra, words", [(["--threads", "2"], "--threads 1"),
+                                          (["--vs-lammps"], "separately")])
+def test_passes_with_two_threads_or_lammps_is_a_one_line_error(capsys, extra, words):
+    assert bench.main(["--n", "150", "--steps", "10", "--warmup", "10", "--repeats", "1", "--passes", *extra]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0]
+
+
 def test_the_lammps_comparison_without_lammps_is_a_one_line_error(monkeypatch, capsys):
     monkeypatch.setenv("RODSHEAR_LMP", "/nonexistent/lmp")
     assert bench.main(["--n", "150", "--steps", "10", "--warmup", "10", "--repeats", "1", "--vs-lammps"]) == 1
