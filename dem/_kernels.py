@@ -680,13 +680,26 @@ def pair_index(nstart, nj):
     return ni, cstart, cp
 
 
+@njit(cache=True, inline="always")
+def _pair_views(PS, HT, F):
+    """The 1-D views :func:`_pairs` takes: PS flat, the five rows of HT, the four of F.
+
+    The step loops make them once per call, not per step: with the views made and a wrapper
+    of the two force passes called in every step, a step took ~0.3 µs longer (50 discs: 1.93
+    against 1.63 µs; 600: 11.42 against 11.13 µs, Zen 5 machine), the same forces to the bit.
+    """
+    return PS.reshape(PS.size), HT[0], HT[1], HT[2], HT[3], HT[4], F[0], F[1], F[2], F[3]
+
+
 @njit(cache=True, error_model="numpy")
 def _force_passes(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC, nstart, nj, HT, ni,
                   F):
-    """Wall forces of discs lo:hi and pair forces of their rows (the work before the barrier)."""
+    """Wall forces of discs lo:hi and pair forces of their rows (the work before the barrier),
+    for one evaluation (:func:`force_pass`, the benchmark's pass timing); the step loops call
+    the two passes themselves, with their views made once (:func:`_pair_views`)."""
+    PSf, Hs, Hd, H0, H1, H2, F0, F1, F2, F3 = _pair_views(PS, HT, F)
     _walls(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
-    _pairs(nstart[lo], nstart[hi], tid, dt, PS.reshape(PS.size), ni, nj, HT[0], HT[1], HT[2], HT[3], HT[4], F[0],
-           F[1], F[2], F[3], LAW, FLG, ACC)
+    _pairs(nstart[lo], nstart[hi], tid, dt, PSf, ni, nj, Hs, Hd, H0, H1, H2, F0, F1, F2, F3, LAW, FLG, ACC)
 
 
 @njit(cache=True)
@@ -796,12 +809,14 @@ def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, HT
     # a typed zero, not the literal 0: numba compiles a kernel called with a literal as a
     # copy of its own, ~17 s more on a cold cache for the same object code
     zero = np.int64(0)
+    PSf, Hs, Hd, H0, H1, H2, F0, F1, F2, F3 = _pair_views(PS, HT, F)
+    p1 = nstart[N]
     for step in range(nsteps):
         BF[:] = 0.0
         for k in range(3, 7):
             ACC[0, k] = 0.0
-        _force_passes(zero, N, zero, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC, nstart, nj, HT,
-                      ni, F)
+        _walls(zero, N, zero, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
+        _pairs(zero, p1, zero, dt, PSf, ni, nj, Hs, Hd, H0, H1, H2, F0, F1, F2, F3, LAW, FLG, ACC)
         _discs(zero, N, zero, dt, gx, gy, PS, FA, invI, XR, nstart, cstart, cp, F, ACC)
         bd = _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC)
         if not (ACC[0, 6] <= vmax2):
@@ -828,14 +843,17 @@ def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, 
     lo = chunks[t]
     hi = chunks[t + 1]
     nb = BF.shape[1]
+    PSf, Hs, Hd, H0, H1, H2, F0, F1, F2, F3 = _pair_views(PS, HT, F)
+    p0 = nstart[lo]
+    p1 = nstart[hi]
     for step in range(nsteps):
         for b in range(nb):
             for k in range(NBF):
                 BF[t, b, k] = 0.0
         for k in range(3, 7):
             ACC[t, k] = 0.0
-        _force_passes(lo, hi, t, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC, nstart, nj, HT, ni,
-                      F)
+        _walls(lo, hi, t, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
+        _pairs(p0, p1, t, dt, PSf, ni, nj, Hs, Hd, H0, H1, H2, F0, F1, F2, F3, LAW, FLG, ACC)
         _sync.barrier(SYNC, T)
         _discs(lo, hi, t, dt, gx, gy, PS, FA, invI, XR, nstart, cstart, cp, F, ACC)
         par = step & 1
