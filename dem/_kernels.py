@@ -794,6 +794,14 @@ def _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC):
 # --------------------------------------------------------------------------------------
 # Step loops
 # --------------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def needs_rebuild(md, bd, skin):
+    """Whether the lists must be rebuilt: discs moved up to ``md`` and body vertices up to
+    ``bd`` since the last build, and two discs, or a disc and a body, may have closed the
+    skin between them."""
+    return 2.0 * md >= skin or md + bd >= skin
+
+
 @njit(error_model="numpy")
 def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, HT, ni, cstart, cp, F, ws, wd, WI, WH,
                BP, BV, BI, BM, VL, VW, VR, BF, BFS, LAW, FLG, ACC):
@@ -822,7 +830,7 @@ def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, HT
         if not (ACC[0, 6] <= vmax2):
             return step + 1, 2
         md = np.sqrt(ACC[0, 5])
-        if 2.0 * md >= skin or md + bd >= skin:
+        if needs_rebuild(md, bd, skin):
             return step + 1, 1
     return nsteps, 0
 
@@ -871,7 +879,7 @@ def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, 
         if not (sp2 <= vmax2):
             return step + 1, 2
         md = np.sqrt(md2)
-        if 2.0 * md >= skin or md + BD[par] >= skin:
+        if needs_rebuild(md, BD[par], skin):
             return step + 1, 1
     return nsteps, 0
 

@@ -229,7 +229,7 @@ def pass_times(sim: Simulation, steps: int) -> dict:
         td.append(clock(discs, zero, N) - idle_d)
         bd = K._bodies_step(s.dt, gx, gy, s.BP, s.BV, s.BI, s.BM, s.VL, s.VW, s.VR, s.BF, s.BFS, s.ACC)
         md = math.sqrt(s.ACC[0, 5])
-        if 2.0 * md >= s.skin or md + bd >= s.skin:
+        if K.needs_rebuild(md, bd, s.skin):
             s._rebuild()
     per = 1e9 / n
     return {"walls_and_pairs": round(float(np.median(tf)) * per, 2), "discs": round(float(np.median(td)) * per, 2),
