@@ -117,6 +117,28 @@ FASTMATH_PAIRS = FASTMATH | {"reassoc"}
 NF = 4
 
 
+def _borrowed():
+    """numba options of the kernels a step calls: no reference counts on their arrays.
+
+    By default a call of a compiled kernel increments and decrements the count of each of
+    its array arguments, one atomic operation each: 32 for the pair pass, whose empty call
+    took 159 ns against 15 without them (wall pass 328 against 156 ns; Zen 5 machine),
+    ~0.4 µs of a 600-disc step of 11 µs. The callers hold the arrays for the whole call,
+    and a kernel that allocated would not compile without the runtime (numba's private
+    ``_nrt`` option, used by numba itself). Where a numba version lacks the option, the
+    kernels keep their counts: the same results, a little slower.
+    """
+    try:
+        from numba.core import cpu
+
+        return {"_nrt": False} if hasattr(cpu.CPUTargetOptions, "_nrt") else {}
+    except ImportError:  # pragma: no cover - other numba versions
+        return {}
+
+
+BORROWED = _borrowed()
+
+
 # --------------------------------------------------------------------------------------
 # Contact law (one contact, scalars)
 # --------------------------------------------------------------------------------------
@@ -324,7 +346,7 @@ def _default_friction(FLG):
     return FLG[0] == 0 and FLG[1] == 0 and FLG[2] != 0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **BORROWED)
 def _walls(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC):
     """Disc-wall contact forces of discs lo:hi, added to FA and the body buffers BF[tid].
 
@@ -509,7 +531,7 @@ def _njit_noalias(**options):
         return njit(**options)
 
 
-@_njit_noalias(cache=True, error_model="numpy", fastmath=FASTMATH_PAIRS)
+@_njit_noalias(cache=True, error_model="numpy", fastmath=FASTMATH_PAIRS, **BORROWED)
 def _pairs(p0, p1, tid, dt, PSf, ni, nj, Hs, Hd, H0, H1, H2, F0, F1, F2, F3, LAW, FLG, ACC):
     """Forces of the disc pairs p0:p1 into F (PAIR PASS in the module docstring).
 
@@ -623,7 +645,7 @@ def _disc_force(i, FA, nstart, cstart, cp, F):
     return fx, fy, t
 
 
-@njit(cache=True, error_model="numpy", fastmath=FASTMATH)
+@njit(cache=True, error_model="numpy", fastmath=FASTMATH, **BORROWED)
 def _discs(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, nstart, cstart, cp, F, ACC):
     """Symplectic Euler of discs lo:hi (DISC PASS in the module docstring).
 
@@ -702,7 +724,7 @@ def _force_passes(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, L
     _pairs(nstart[lo], nstart[hi], tid, dt, PSf, ni, nj, Hs, Hd, H0, H1, H2, F0, F1, F2, F3, LAW, FLG, ACC)
 
 
-@njit(cache=True)
+@njit(cache=True, **BORROWED)
 def update_world_vertices(BP, BI, VL, VW):
     """World vertices of every body from its pose, and the frame of each edge (VW[:, 2:5])."""
     for b in range(BP.shape[0]):
@@ -729,7 +751,7 @@ def update_world_vertices(BP, BI, VL, VW):
                     VW[k, 4] = L
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **BORROWED)
 def _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC):
     """Move prescribed bodies, integrate free ones; returns the max vertex displacement since rebuild."""
     nb = BP.shape[0]
