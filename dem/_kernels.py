@@ -23,7 +23,8 @@ Array layouts (internal, N discs, P candidate pairs, W disc-feature candidates)
   the feature's vertex indices i0, i1, i2 and has_prev, has_next (:func:`feature_vertices`,
   fixed at the list build: vertices move, their indices do not);
   ``WH (W, 12)`` = s, delta0, force-active in the previous step (0/1), then this step's
-  scratch: touching now (0/1), delta, nx, ny, cx, cy, then the pending energy terms as in H
+  scratch of discs with more than one candidate: touching now (0/1), delta, nx, ny, cx, cy
+  (stale for the others), then the pending energy terms as in H
 * bodies (nb): ``BP (nb, 3)`` pose x, y, angle; ``BV (nb, 3)`` vx, vy, omega;
   ``BI (nb, 8)`` int64 = motion (0 fixed, 1 prescribed, 2 free), contact type, closed,
   vertex start, vertex count, dof x, dof y, dof rot; ``BM (nb, 7)`` = 1/m, 1/I, m, applied
@@ -384,8 +385,12 @@ def _walls_impl(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW
         fxi = 0.0
         fyi = 0.0
         ti = 0.0
+        # most discs near a wall have one candidate, and nothing to hand over: its geometry
+        # is computed in pass 3 without the round trip through WH (14.1 against 11.8 ns per
+        # candidate, 600 discs)
+        single = q1 - q0 == 1
         # pass 1: which features own a contact now; the geometry is kept for pass 3
-        for q in range(q0, q1):
+        for q in range(q0, q0 if single else q1):
             touching, delta, nx, ny, cx, cy = candidate_geometry(WI, VW, q, px, py, r)
             WH[q, 3] = 1.0 if touching else 0.0
             WH[q, 4] = delta
@@ -395,7 +400,7 @@ def _walls_impl(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW
             WH[q, 8] = cy
         # pass 2: a contact that just passed onto an adjacent feature (edge <-> corner)
         # keeps its tangential spring and reference overlap: crossing a joint is smooth
-        for q in range(q0, q1):
+        for q in range(q0, q0 if single else q1):
             if WH[q, 3] == 1.0 and WH[q, 2] == 0.0:
                 for k in range(3, 7):
                     a = WI[q, k]
@@ -410,12 +415,15 @@ def _walls_impl(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW
         for q in range(q0, q1):
             b = WI[q, 1]
             ct = BI[b, 1]
-            touching = WH[q, 3] == 1.0
-            delta = WH[q, 4]
-            nx = WH[q, 5]
-            ny = WH[q, 6]
-            cx = WH[q, 7]
-            cy = WH[q, 8]
+            if single:
+                touching, delta, nx, ny, cx, cy = candidate_geometry(WI, VW, q, px, py, r)
+            else:
+                touching = WH[q, 3] == 1.0
+                delta = WH[q, 4]
+                nx = WH[q, 5]
+                ny = WH[q, 6]
+                cx = WH[q, 7]
+                cy = WH[q, 8]
             s = WH[q, 0]
             d0 = WH[q, 1]
             bx = BP[b, 0]
