@@ -515,7 +515,10 @@ _U2 = np.uint64(2)
 _U3 = np.uint64(3)
 _U4 = np.uint64(4)
 _U5 = np.uint64(5)
+_U6 = np.uint64(6)
+_U7 = np.uint64(7)
 _U8 = np.uint64(8)
+_UFA = np.uint64(NFA)
 
 
 def _njit_noalias(**options):
@@ -634,59 +637,70 @@ def _pairs_impl(p0, p1, tid, dt, PSf, ni, nj, Hs, Hd, H0, H1, H2, F0, F1, F2, F3
 
 
 @njit(cache=True, inline="always", error_model="numpy", fastmath=FASTMATH)
-def _disc_force(i, FA, nstart, cstart, cp, F):
-    """Force x, y and torque on disc i: its wall forces (FA), plus its row of F, minus its
-    column (DISC PASS in the module docstring), in that order. Inlined: called, the disc
-    pass took 27.1 ns per disc against 10.4 (N = 2,500, one process)."""
-    fx = FA[i, 0]
-    fy = FA[i, 1]
-    t = FA[i, 2]
-    for p in range(nstart[i], nstart[i + 1]):
-        fx += F[0, p]
-        fy += F[1, p]
-        t += F[2, p]
-    for q in range(cstart[i], cstart[i + 1]):
-        p = cp[q]
-        fx -= F[0, p]
-        fy -= F[1, p]
-        t += F[3, p]
+def _disc_force(i, FAf, nstart, cstart, cp, F0, F1, F2, F3):
+    """Force x, y and torque on disc i (np.uint64): its wall forces (FA flat), plus its row of
+    F, minus its column (DISC PASS in the module docstring), in that order. Inlined: called,
+    the disc pass took 27.1 ns per disc against 10.4 (N = 2,500, one process)."""
+    i8 = i * _UFA
+    fx = FAf[i8]
+    fy = FAf[i8 + _U1]
+    t = FAf[i8 + _U2]
+    for pp in range(nstart[i], nstart[i + _U1]):
+        p = np.uint64(pp)
+        fx += F0[p]
+        fy += F1[p]
+        t += F2[p]
+    for q in range(cstart[i], cstart[i + _U1]):
+        p = np.uint64(cp[np.uint64(q)])
+        fx -= F0[p]
+        fy -= F1[p]
+        t += F3[p]
     return fx, fy, t
 
 
 @njit(cache=True, error_model="numpy", fastmath=FASTMATH, **BORROWED)
-def _discs(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, nstart, cstart, cp, F, ACC):
+def _discs(lo, hi, tid, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0, F1, F2, F3, ACC):
     """Symplectic Euler of discs lo:hi (DISC PASS in the module docstring).
 
     A disc's force is its wall forces (FA), the pair forces of its row of the pair list
     (pairs p with ni[p] = i) and minus those of its column (pairs with nj[p] = i, listed
     in ``cp[cstart[i]:cstart[i + 1]]``), always summed in that order.
+
+    PS, FA and XR come flat and F as its four rows (:func:`_disc_views`), and every index is
+    unsigned, as in the pair pass: with 2-D arrays and signed indices each access carried a
+    negative-index fix-up and a multiply by the row length, and the pass took 6.6 against
+    4.8 ns per disc at 600 discs and 14.3 against 11.7 at 40,000 (Zen 5 machine, the pass
+    alone), the same numbers to the bit.
     """
     md2 = ACC[tid, 5]
     sp2 = ACC[tid, 6]
-    for i in range(lo, hi):
-        fx, fy, t = _disc_force(i, FA, nstart, cstart, cp, F)
-        im = PS[i, 7]
+    for ii in range(lo, hi):
+        i = np.uint64(ii)
+        fx, fy, t = _disc_force(i, FAf, nstart, cstart, cp, F0, F1, F2, F3)
+        k = i * _U8
+        im = PSf[k + _U7]
         if im > 0.0:
-            vx1 = PS[i, 2] + dt * (fx * im + gx)
-            vy1 = PS[i, 3] + dt * (fy * im + gy)
-            w1 = PS[i, 4] + dt * t * invI[i]
+            vx1 = PSf[k + _U2] + dt * (fx * im + gx)
+            vy1 = PSf[k + _U3] + dt * (fy * im + gy)
+            w1 = PSf[k + _U4] + dt * t * invI[i]
         else:
             vx1 = 0.0
             vy1 = 0.0
             w1 = 0.0
-        PS[i, 2] = vx1
-        PS[i, 3] = vy1
-        PS[i, 4] = w1
-        x = PS[i, 0] + dt * vx1
-        y = PS[i, 1] + dt * vy1
-        PS[i, 0] = x
-        PS[i, 1] = y
-        PS[i, 6] += dt * w1
-        FA[i, 0] = 0.0
-        FA[i, 1] = 0.0
-        FA[i, 2] = 0.0
-        ddx = x - XR[i, 0]
-        ddy = y - XR[i, 1]
+        PSf[k + _U2] = vx1
+        PSf[k + _U3] = vy1
+        PSf[k + _U4] = w1
+        x = PSf[k] + dt * vx1
+        y = PSf[k + _U1] + dt * vy1
+        PSf[k] = x
+        PSf[k + _U1] = y
+        PSf[k + _U6] += dt * w1
+        f = i * _UFA
+        FAf[f] = 0.0
+        FAf[f + _U1] = 0.0
+        FAf[f + _U2] = 0.0
+        ddx = x - XRf[i * _U2]
+        ddy = y - XRf[i * _U2 + _U1]
         dd = ddx * ddx + ddy * ddy
         if dd > md2:
             md2 = dd
@@ -719,6 +733,21 @@ def _pair_views(PS, HT, F):
     against 1.63 µs; 600: 11.42 against 11.13 µs, Zen 5 machine), the same forces to the bit.
     """
     return PS.reshape(PS.size), HT[0], HT[1], HT[2], HT[3], HT[4], F[0], F[1], F[2], F[3]
+
+
+@njit(cache=True, inline="always")
+def _disc_views(FA, XR):
+    """FA and XR flat, for :func:`_discs` (with PS flat and the rows of F from
+    :func:`_pair_views`); made once per call of the step loops, like those."""
+    return FA.reshape(FA.size), XR.reshape(XR.size)
+
+
+@njit(cache=True, error_model="numpy")
+def _disc_pass(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, nstart, cstart, cp, F, ACC):
+    """:func:`_discs` of discs lo:hi from the arrays themselves (the benchmark's pass timing)."""
+    FAf, XRf = _disc_views(FA, XR)
+    _discs(lo, hi, tid, dt, gx, gy, PS.reshape(PS.size), FAf, invI, XRf, nstart, cstart, cp, F[0], F[1], F[2], F[3],
+           ACC)
 
 
 @njit(cache=True, error_model="numpy")
@@ -848,6 +877,7 @@ def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, HT
     # copy of its own, ~17 s more on a cold cache for the same object code
     zero = np.int64(0)
     PSf, Hs, Hd, H0, H1, H2, F0, F1, F2, F3 = _pair_views(PS, HT, F)
+    FAf, XRf = _disc_views(FA, XR)
     p1 = nstart[N]
     for step in range(nsteps):
         BF[:] = 0.0
@@ -855,7 +885,7 @@ def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, HT
             ACC[0, k] = 0.0
         _walls(zero, N, zero, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
         _pairs(zero, p1, zero, dt, PSf, ni, nj, Hs, Hd, H0, H1, H2, F0, F1, F2, F3, LAW, FLG, ACC)
-        _discs(zero, N, zero, dt, gx, gy, PS, FA, invI, XR, nstart, cstart, cp, F, ACC)
+        _discs(zero, N, zero, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0, F1, F2, F3, ACC)
         bd = _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC)
         if not (ACC[0, 6] <= vmax2):
             return step + 1, 2
@@ -882,6 +912,7 @@ def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, 
     hi = chunks[t + 1]
     nb = BF.shape[1]
     PSf, Hs, Hd, H0, H1, H2, F0, F1, F2, F3 = _pair_views(PS, HT, F)
+    FAf, XRf = _disc_views(FA, XR)
     p0 = nstart[lo]
     p1 = nstart[hi]
     for step in range(nsteps):
@@ -893,7 +924,7 @@ def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, 
         _walls(lo, hi, t, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
         _pairs(p0, p1, t, dt, PSf, ni, nj, Hs, Hd, H0, H1, H2, F0, F1, F2, F3, LAW, FLG, ACC)
         _sync.barrier(SYNC, T)
-        _discs(lo, hi, t, dt, gx, gy, PS, FA, invI, XR, nstart, cstart, cp, F, ACC)
+        _discs(lo, hi, t, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0, F1, F2, F3, ACC)
         par = step & 1
         MS[par, t, 0] = ACC[t, 5]
         MS[par, t, 1] = ACC[t, 6]
@@ -955,8 +986,9 @@ def force_pass(dt, PS, FA, nstart, nj, H, ws, WI, WH, BP, BV, BI, VW, BF, LAW, F
     F = np.zeros((NF, nj.shape[0]))
     _force_passes(0, N, 0, dt, PS, FA, ws, wall_discs(ws), WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC, nstart, nj,
                   HT, ni, F)
+    FAf = FA.reshape(FA.size)
     for i in range(N):
-        FA[i, 0], FA[i, 1], FA[i, 2] = _disc_force(i, FA, nstart, cstart, cp, F)
+        FA[i, 0], FA[i, 1], FA[i, 2] = _disc_force(np.uint64(i), FAf, nstart, cstart, cp, F[0], F[1], F[2], F[3])
     H[:] = HT.T
 
 
