@@ -17,7 +17,7 @@ Array layouts (internal, N discs, P candidate pairs, W disc-feature candidates)
   dashpot forces and tangential spring force (N/m). Rows, not columns: the vectorized pair
   pass loads and stores four consecutive pairs of each row at once (with (P, 5) it took
   16% longer: 28.4 against 24.5 ns per disc-step at N = 2,500, one process)
-* per-pair forces ``F (4, P)`` (PAIR PASS, below)
+* per-pair forces ``F (4, P + 1)`` (PAIR PASS, below; the last column, the zero pair, stays 0)
 * wall candidates, CSR by disc: ``ws (N+1)``, ``WI (W, 12)`` int64 = kind (1 edge,
   2 corner), body, feature, four adjacent-feature slots of the same disc (-1 if none), then
   the feature's vertex indices i0, i1, i2 and has_prev, has_next (:func:`feature_vertices`,
@@ -114,8 +114,13 @@ FASTMATH = {"nsz", "contract"}
 #: The order of those sums is fixed by the code: runs stay deterministic.
 FASTMATH_PAIRS = FASTMATH | {"reassoc"}
 #: rows of the per-pair force buffer F (PAIR PASS): force on i along x and y, torque on
-#: i, torque on j
+#: i, torque on j; F has one column more than there are pairs, the zero pair
 NF = 4
+#: the disc pass reads rows masked from this many discs per thread, and ROW_SLOTS pairs of
+#: each row so (:func:`_discs`); here, not in :mod:`dem.config`: numba's cache would keep
+#: an old value
+MASKED_ROWS_FROM = 15_000
+ROW_SLOTS = 4
 
 
 def _borrowed():
@@ -637,15 +642,31 @@ def _pairs_impl(p0, p1, tid, dt, PSf, ni, nj, Hs, Hd, H0, H1, H2, F0, F1, F2, F3
 
 
 @njit(cache=True, inline="always", error_model="numpy", fastmath=FASTMATH)
-def _disc_force(i, FAf, nstart, cstart, cp, F0, F1, F2, F3):
+def _disc_force(i, FAf, nstart, cstart, cp, F0, F1, F2, F3, masked):
     """Force x, y and torque on disc i (np.uint64): its wall forces (FA flat), plus its row of
     F, minus its column (DISC PASS in the module docstring), in that order. Inlined: called,
-    the disc pass took 27.1 ns per disc against 10.4 (N = 2,500, one process)."""
+    the disc pass took 27.1 ns per disc against 10.4 (N = 2,500, one process).
+
+    ``masked`` (a compile-time constant): the row is read as four pairs, those past its end
+    replaced by the zero pair at index P (the last column of F), then any beyond four in a
+    loop; the same sums to the bit (adding +0.0 changes nothing). See :func:`_discs`.
+    """
     i8 = i * _UFA
     fx = FAf[i8]
     fy = FAf[i8 + _U1]
     t = FAf[i8 + _U2]
-    for pp in range(nstart[i], nstart[i + _U1]):
+    a = np.uint64(nstart[i])
+    e = np.uint64(nstart[i + _U1])
+    if masked:
+        z = np.uint64(F0.shape[0] - 1)
+        for k in range(ROW_SLOTS):
+            pk = a + np.uint64(k)
+            p = pk if pk < e else z
+            fx += F0[p]
+            fy += F1[p]
+            t += F2[p]
+        a = a + np.uint64(ROW_SLOTS)
+    for pp in range(a, e):
         p = np.uint64(pp)
         fx += F0[p]
         fy += F1[p]
@@ -671,12 +692,28 @@ def _discs(lo, hi, tid, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0,
     negative-index fix-up and a multiply by the row length, and the pass took 6.6 against
     4.8 ns per disc at 600 discs and 14.3 against 11.7 at 40,000 (Zen 5 machine, the pass
     alone), the same numbers to the bit.
+
+    From MASKED_ROWS_FROM discs in lo:hi the rows are read masked (:func:`_disc_force`):
+    once the pass's data outgrow the L2 cache, the mispredicted exit of each short row
+    loop (2-3 pairs) throws away the loads in flight. On 40,000 discs a pass with every row
+    and column of length 2 took 4.2 ns per disc against 11.7 for the real ones; with the
+    rows masked, 8.9 (columns masked too: 9.3; rows of 3 or 5 slots: 9.7, 9.4), but 5.6
+    against 4.4 on 600 discs and 6.2 against 5.3 on 10,000, 5.9 against 9.6 on 20,000.
     """
+    if hi - lo >= MASKED_ROWS_FROM:
+        _discs_impl(lo, hi, tid, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0, F1, F2, F3, ACC, True)
+    else:
+        _discs_impl(lo, hi, tid, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0, F1, F2, F3, ACC, False)
+
+
+@njit(inline="always", error_model="numpy", fastmath=FASTMATH)
+def _discs_impl(lo, hi, tid, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0, F1, F2, F3, ACC, masked):
+    """The body of :func:`_discs`."""
     md2 = ACC[tid, 5]
     sp2 = ACC[tid, 6]
     for ii in range(lo, hi):
         i = np.uint64(ii)
-        fx, fy, t = _disc_force(i, FAf, nstart, cstart, cp, F0, F1, F2, F3)
+        fx, fy, t = _disc_force(i, FAf, nstart, cstart, cp, F0, F1, F2, F3, masked)
         k = i * _U8
         im = PSf[k + _U7]
         if im > 0.0:
@@ -983,12 +1020,13 @@ def force_pass(dt, PS, FA, nstart, nj, H, ws, WI, WH, BP, BV, BI, VW, BF, LAW, F
     N = PS.shape[0]
     HT = np.ascontiguousarray(H.T)
     ni, cstart, cp = pair_index(nstart, nj)
-    F = np.zeros((NF, nj.shape[0]))
+    F = np.zeros((NF, nj.shape[0] + 1))
     _force_passes(0, N, 0, dt, PS, FA, ws, wall_discs(ws), WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC, nstart, nj,
                   HT, ni, F)
     FAf = FA.reshape(FA.size)
     for i in range(N):
-        FA[i, 0], FA[i, 1], FA[i, 2] = _disc_force(np.uint64(i), FAf, nstart, cstart, cp, F[0], F[1], F[2], F[3])
+        FA[i, 0], FA[i, 1], FA[i, 2] = _disc_force(np.uint64(i), FAf, nstart, cstart, cp, F[0], F[1], F[2], F[3],
+                                                   False)
     H[:] = HT.T
 
 

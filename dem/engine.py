@@ -327,7 +327,8 @@ class Simulation:
         self.nstart, self.nj, self.HT = K.build_pairs(self.PS, np.where(ordr < 0, 0, ordr), cstart, ncx, ncy, x0,
                                                       y0, cell, self.skin, self.nstart, self.nj, self.HT)
         self.ni, self.cstart, self.cp = K.pair_index(self.nstart, self.nj)
-        self.F = np.zeros((K.NF, self.nj.shape[0]))
+        # one column more: the zero pair the disc pass reads past the end of a row
+        self.F = np.zeros((K.NF, self.nj.shape[0] + 1))
         self.ws, self.WI, self.WH = K.build_walls(self.PS, ordr, self.skin, self.BI, self.VW, self.ws, self.WI,
                                                   self.WH)
         self.wd = K.wall_discs(self.ws)
