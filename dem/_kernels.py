@@ -6,8 +6,11 @@ and documents. Internal particle order is the cell order of the last list rebuil
 Array layouts (internal, N discs, P candidate pairs, W disc-feature candidates)
 -----------------------------------------------------------------------------
 * ``PS (N, 8)``: x, y, vx, vy, omega, r, theta, 1/m   (1/m = 0 for fixed discs)
-* ``FA (N, 8)``: force x, y, torque (accumulators; the other five columns pad a row to one
-  64-byte cache line: with rows of 4 columns a step took 3-10% longer)
+* ``FA (N, 8)``: wall force x, y, torque of the step, written by the wall pass into the rows
+  of the discs that have wall candidates (``wd``) and read by the disc pass from those rows
+  only; the other rows stay 0 (the engine clears FA at each list build). The other five
+  columns pad a row to one 64-byte cache line: with rows of 4 columns a step took 3-10%
+  longer
 * ``invI (N,)``: 1 / moment of inertia (0 for fixed discs)
 * pair list, CSR by row i, only j > i: ``nstart (N+1)``, ``nj (P)`` int32, and by column
   (:func:`pair_index`): the row of each pair ``ni (P)`` int32, ``cstart (N+1)``, ``cp (P)``;
@@ -354,7 +357,8 @@ def _default_friction(FLG):
 
 @njit(cache=True, error_model="numpy", **BORROWED)
 def _walls(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC):
-    """Disc-wall contact forces of discs lo:hi, added to FA and the body buffers BF[tid].
+    """Disc-wall contact forces of discs lo:hi, written into FA (the rows of the discs in
+    ``wd``) and added to the body buffers BF[tid].
 
     ``wd``: the discs that have wall candidates, ascending (most discs have none).
 
@@ -479,9 +483,9 @@ def _walls_impl(lo, hi, tid, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW
             BF[tid, b, 2] -= rx * fy - ry * fx
             dfr += dfric
             nwall += 1
-        FA[i, 0] += fxi
-        FA[i, 1] += fyi
-        FA[i, 2] += ti
+        FA[i, 0] = fxi
+        FA[i, 1] = fyi
+        FA[i, 2] = ti
     ACC[tid, 1] -= 0.5 * dt * pv
     ACC[tid, 7] -= 0.5 * dt * pt
     ACC[tid, 2] += dfr
@@ -642,19 +646,15 @@ def _pairs_impl(p0, p1, tid, dt, PSf, ni, nj, Hs, Hd, H0, H1, H2, F0, F1, F2, F3
 
 
 @njit(cache=True, inline="always", error_model="numpy", fastmath=FASTMATH)
-def _disc_force(i, FAf, nstart, cstart, cp, F0, F1, F2, F3, masked):
-    """Force x, y and torque on disc i (np.uint64): its wall forces (FA flat), plus its row of
-    F, minus its column (DISC PASS in the module docstring), in that order. Inlined: called,
-    the disc pass took 27.1 ns per disc against 10.4 (N = 2,500, one process).
+def _disc_force(i, fx, fy, t, nstart, cstart, cp, F0, F1, F2, F3, masked):
+    """Force x, y and torque on disc i (np.uint64): its wall forces (fx, fy, t), plus its row
+    of F, minus its column (DISC PASS in the module docstring), in that order. Inlined:
+    called, the disc pass took 27.1 ns per disc against 10.4 (N = 2,500, one process).
 
     ``masked`` (a compile-time constant): the row is read as four pairs, those past its end
     replaced by the zero pair at index P (the last column of F), then any beyond four in a
     loop; the same sums to the bit (adding +0.0 changes nothing). See :func:`_discs`.
     """
-    i8 = i * _UFA
-    fx = FAf[i8]
-    fy = FAf[i8 + _U1]
-    t = FAf[i8 + _U2]
     a = np.uint64(nstart[i])
     e = np.uint64(nstart[i + _U1])
     if masked:
@@ -680,12 +680,14 @@ def _disc_force(i, FAf, nstart, cstart, cp, F0, F1, F2, F3, masked):
 
 
 @njit(cache=True, error_model="numpy", fastmath=FASTMATH, **BORROWED)
-def _discs(lo, hi, tid, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0, F1, F2, F3, ACC):
+def _discs(lo, hi, tid, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0, F1, F2, F3, wd, ACC):
     """Symplectic Euler of discs lo:hi (DISC PASS in the module docstring).
 
-    A disc's force is its wall forces (FA), the pair forces of its row of the pair list
-    (pairs p with ni[p] = i) and minus those of its column (pairs with nj[p] = i, listed
-    in ``cp[cstart[i]:cstart[i + 1]]``), always summed in that order.
+    A disc's force is its wall forces (FA, read for the discs in ``wd`` only: the others
+    have none, and their rows of FA are neither read nor cleared, 0.4 ns per disc less), the
+    pair forces of its row of the pair list (pairs p with ni[p] = i) and minus those of its
+    column (pairs with nj[p] = i, listed in ``cp[cstart[i]:cstart[i + 1]]``), always summed
+    in that order.
 
     PS, FA and XR come flat and F as its four rows (:func:`_disc_views`), and every index is
     unsigned, as in the pair pass: with 2-D arrays and signed indices each access carried a
@@ -701,19 +703,32 @@ def _discs(lo, hi, tid, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0,
     against 4.4 on 600 discs and 6.2 against 5.3 on 10,000, 5.9 against 9.6 on 20,000.
     """
     if hi - lo >= MASKED_ROWS_FROM:
-        _discs_impl(lo, hi, tid, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0, F1, F2, F3, ACC, True)
+        _discs_impl(lo, hi, tid, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0, F1, F2, F3, wd, ACC, True)
     else:
-        _discs_impl(lo, hi, tid, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0, F1, F2, F3, ACC, False)
+        _discs_impl(lo, hi, tid, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0, F1, F2, F3, wd, ACC,
+                    False)
 
 
 @njit(inline="always", error_model="numpy", fastmath=FASTMATH)
-def _discs_impl(lo, hi, tid, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0, F1, F2, F3, ACC, masked):
+def _discs_impl(lo, hi, tid, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0, F1, F2, F3, wd, ACC,
+                masked):
     """The body of :func:`_discs`."""
     md2 = ACC[tid, 5]
     sp2 = ACC[tid, 6]
+    kw = np.searchsorted(wd, lo)
+    nw = wd.shape[0]
     for ii in range(lo, hi):
         i = np.uint64(ii)
-        fx, fy, t = _disc_force(i, FAf, nstart, cstart, cp, F0, F1, F2, F3, masked)
+        fx = 0.0
+        fy = 0.0
+        t = 0.0
+        if kw < nw and wd[kw] == ii:
+            f = i * _UFA
+            fx = FAf[f]
+            fy = FAf[f + _U1]
+            t = FAf[f + _U2]
+            kw += 1
+        fx, fy, t = _disc_force(i, fx, fy, t, nstart, cstart, cp, F0, F1, F2, F3, masked)
         k = i * _U8
         im = PSf[k + _U7]
         if im > 0.0:
@@ -732,10 +747,6 @@ def _discs_impl(lo, hi, tid, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp
         PSf[k] = x
         PSf[k + _U1] = y
         PSf[k + _U6] += dt * w1
-        f = i * _UFA
-        FAf[f] = 0.0
-        FAf[f + _U1] = 0.0
-        FAf[f + _U2] = 0.0
         ddx = x - XRf[i * _U2]
         ddy = y - XRf[i * _U2 + _U1]
         dd = ddx * ddx + ddy * ddy
@@ -780,11 +791,11 @@ def _disc_views(FA, XR):
 
 
 @njit(cache=True, error_model="numpy")
-def _disc_pass(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, nstart, cstart, cp, F, ACC):
+def _disc_pass(lo, hi, tid, dt, gx, gy, PS, FA, invI, XR, nstart, cstart, cp, F, wd, ACC):
     """:func:`_discs` of discs lo:hi from the arrays themselves (the benchmark's pass timing)."""
     FAf, XRf = _disc_views(FA, XR)
     _discs(lo, hi, tid, dt, gx, gy, PS.reshape(PS.size), FAf, invI, XRf, nstart, cstart, cp, F[0], F[1], F[2], F[3],
-           ACC)
+           wd, ACC)
 
 
 @njit(cache=True, error_model="numpy")
@@ -922,7 +933,7 @@ def run_serial(nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, nj, HT
             ACC[0, k] = 0.0
         _walls(zero, N, zero, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
         _pairs(zero, p1, zero, dt, PSf, ni, nj, Hs, Hd, H0, H1, H2, F0, F1, F2, F3, LAW, FLG, ACC)
-        _discs(zero, N, zero, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0, F1, F2, F3, ACC)
+        _discs(zero, N, zero, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0, F1, F2, F3, wd, ACC)
         bd = _bodies_step(dt, gx, gy, BP, BV, BI, BM, VL, VW, VR, BF, BFS, ACC)
         if not (ACC[0, 6] <= vmax2):
             return step + 1, 2
@@ -961,7 +972,7 @@ def _thread_steps(t, nsteps, dt, gx, gy, skin, vmax2, PS, FA, invI, XR, nstart, 
         _walls(lo, hi, t, dt, PS, FA, ws, wd, WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC)
         _pairs(p0, p1, t, dt, PSf, ni, nj, Hs, Hd, H0, H1, H2, F0, F1, F2, F3, LAW, FLG, ACC)
         _sync.barrier(SYNC, T)
-        _discs(lo, hi, t, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0, F1, F2, F3, ACC)
+        _discs(lo, hi, t, dt, gx, gy, PSf, FAf, invI, XRf, nstart, cstart, cp, F0, F1, F2, F3, wd, ACC)
         par = step & 1
         MS[par, t, 0] = ACC[t, 5]
         MS[par, t, 1] = ACC[t, 6]
@@ -1023,10 +1034,9 @@ def force_pass(dt, PS, FA, nstart, nj, H, ws, WI, WH, BP, BV, BI, VW, BF, LAW, F
     F = np.zeros((NF, nj.shape[0] + 1))
     _force_passes(0, N, 0, dt, PS, FA, ws, wall_discs(ws), WI, WH, BP, BV, BI, VW, BF, LAW, FLG, ACC, nstart, nj,
                   HT, ni, F)
-    FAf = FA.reshape(FA.size)
     for i in range(N):
-        FA[i, 0], FA[i, 1], FA[i, 2] = _disc_force(np.uint64(i), FAf, nstart, cstart, cp, F[0], F[1], F[2], F[3],
-                                                   False)
+        FA[i, 0], FA[i, 1], FA[i, 2] = _disc_force(np.uint64(i), FA[i, 0], FA[i, 1], FA[i, 2], nstart, cstart, cp,
+                                                   F[0], F[1], F[2], F[3], False)
     H[:] = HT.T
 
 

@@ -210,7 +210,8 @@ def pass_times(sim: Simulation, steps: int) -> dict:
                         s.FLG, s.ACC, s.nstart, s.nj, s.HT, s.ni, s.F)
 
     def discs(lo, hi):
-        K._disc_pass(lo, hi, zero, s.dt, gx, gy, s.PS, s.FA, s.invI, s.XR, s.nstart, s.cstart, s.cp, s.F, s.ACC)
+        K._disc_pass(lo, hi, zero, s.dt, gx, gy, s.PS, s.FA, s.invI, s.XR, s.nstart, s.cstart, s.cp, s.F, s.wd,
+                     s.ACC)
 
     def clock(f, lo, hi):
         t0 = time.perf_counter()

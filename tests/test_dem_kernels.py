@@ -162,7 +162,7 @@ def test_masked_rows_give_the_plain_disc_pass_to_the_bit():
         PS, FA, ACC = sim.PS.copy(), sim.FA.copy(), sim.ACC.copy()
         K._discs_impl(0, PS.shape[0], 0, sim.dt, 0.0, -9.81, PS.reshape(-1), FA.reshape(-1), sim.invI,
                       sim.XR.reshape(-1), sim.nstart, sim.cstart, sim.cp, sim.F[0], sim.F[1], sim.F[2], sim.F[3],
-                      ACC, masked)
+                      sim.wd, ACC, masked)
         out.append((PS, ACC))
     assert not np.array_equal(out[0][0], sim.PS)  # the discs moved
     assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
