@@ -168,6 +168,16 @@ def test_masked_rows_give_the_plain_disc_pass_to_the_bit():
     assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
 
 
+def test_the_step_kernels_keep_no_reference_counts():
+    # every call of a kernel with counts pays two atomic operations per array argument
+    # (dem._kernels.BORROWED); the loops that allocate (run_serial: its views) keep them
+    if not K.BORROWED:
+        pytest.skip("this numba version has no _nrt option")
+    for f in (K._walls, K._pairs, K._discs, K._bodies_step, K.update_world_vertices):
+        assert f.targetoptions.get("_nrt") is False, f.__name__
+    assert "_nrt" not in K.run_serial.targetoptions
+
+
 def test_zero_overlap_and_delta0_exerts_no_force():
     d = Discs.from_radii([[0.0, 0.0], [0.01, 0.0], [0.0, 0.0098]], [0.005, 0.005, 0.005], 2700.0,
                          v=[[0.0, 0.0], [-0.1, 0.0], [0.0, 0.0]])
