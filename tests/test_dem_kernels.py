@@ -168,6 +168,37 @@ def test_masked_rows_give_the_plain_disc_pass_to_the_bit():
     assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
 
 
+def test_the_disc_pass_reads_rows_masked_from_its_threshold_on():
+    # 20 copies side by side of one packing's lists (pair indices shifted by copy): the disc
+    # pass over all of them (more than MASKED_ROWS_FROM discs) and over each copy alone
+    # (fewer) must give the same discs to the bit
+    from dem.bench import dense_packing
+
+    sim = Simulation(dense_packing(800, rng=4), LAW, gravity=(0.0, -9.81))
+    sim.run(n_steps=5)
+    K._force_passes(0, sim.PS.shape[0], 0, sim.dt, sim.PS, sim.FA, sim.ws, sim.wd, sim.WI, sim.WH, sim.BP, sim.BV,
+                    sim.BI, sim.VW, sim.BF, sim.LAW, sim.FLG, sim.ACC, sim.nstart, sim.nj, sim.HT, sim.ni, sim.F)
+    n, P, c = sim.PS.shape[0], sim.nj.shape[0], 20
+    assert c * n >= K.MASKED_ROWS_FROM > n
+    PS = np.tile(sim.PS, (c, 1))
+    FA = np.tile(sim.FA, (c, 1))
+    F = np.zeros((K.NF, c * P + 1))
+    F[:, :-1] = np.tile(sim.F[:, :P], c)
+    nstart = np.concatenate([sim.nstart[:-1] + k * P for k in range(c)] + [[c * P]])
+    cstart = np.concatenate([sim.cstart[:-1] + k * P for k in range(c)] + [[c * P]])
+    cp = np.concatenate([sim.cp + k * P for k in range(c)])
+    wd = np.concatenate([sim.wd + k * n for k in range(c)])
+    invI, XR = np.tile(sim.invI, c), np.tile(sim.XR, (c, 1))
+    whole, ACC = PS.copy(), np.zeros((1, K.NACC))
+    K._disc_pass(0, c * n, 0, sim.dt, 0.0, -9.81, whole, FA, invI, XR, nstart, cstart, cp, F, wd, ACC)
+    parts = PS.copy()
+    for k in range(c):
+        K._disc_pass(k * n, (k + 1) * n, 0, sim.dt, 0.0, -9.81, parts, FA, invI, XR, nstart, cstart, cp, F, wd,
+                     np.zeros((1, K.NACC)))
+    assert not np.array_equal(whole, PS)
+    assert np.array_equal(whole, parts)
+
+
 def test_the_step_kernels_keep_no_reference_counts():
     # every call of a kernel with counts pays two atomic operations per array argument
     # (dem._kernels.BORROWED); the loops that allocate (run_serial: its views) keep them
