@@ -144,40 +144,21 @@ def test_scalar_history_equals_lammps_vector_rotation():
     _compare(res)
 
 
-def test_masked_rows_give_the_plain_disc_pass_to_the_bit():
-    # the disc pass reads rows as ROW_SLOTS pairs padded with the zero pair from
-    # MASKED_ROWS_FROM discs on (dem._kernels._discs); both readings must agree exactly
+def test_the_disc_pass_reads_rows_masked_from_its_threshold_on():
+    # from MASKED_ROWS_FROM discs on the disc pass reads rows as ROW_SLOTS pairs padded with
+    # the zero pair (dem._kernels._discs). 20 copies side by side of one packing's lists (pair
+    # indices shifted by copy): the pass over all of them (masked) and over each copy alone
+    # (not) must give the same discs to the bit
     from dem.bench import dense_packing
 
-    sim = Simulation(dense_packing(700, rng=3), LAW, gravity=(0.0, -9.81))
-    sim.run(n_steps=20)
+    sim = Simulation(dense_packing(800, rng=4), LAW, gravity=(0.0, -9.81))
+    sim.run(n_steps=5)
     rows = np.diff(sim.nstart)
     assert rows.min() == 0 and rows.max() > K.ROW_SLOTS  # empty rows and rows past the slots
     assert sim.F.shape[1] == sim.nj.shape[0] + 1 and not sim.F[:, -1].any()
     K._force_passes(0, sim.PS.shape[0], 0, sim.dt, sim.PS, sim.FA, sim.ws, sim.wd, sim.WI, sim.WH, sim.BP, sim.BV,
                     sim.BI, sim.VW, sim.BF, sim.LAW, sim.FLG, sim.ACC, sim.nstart, sim.nj, sim.HT, sim.ni, sim.F)
-    assert np.abs(sim.F[:2]).max() > 0.0 and np.abs(sim.FA[:, :2]).max() > 0.0  # pair and wall forces
-    out = []
-    for masked in (False, True):
-        PS, FA, ACC = sim.PS.copy(), sim.FA.copy(), sim.ACC.copy()
-        K._discs_impl(0, PS.shape[0], 0, sim.dt, 0.0, -9.81, PS.reshape(-1), FA.reshape(-1), sim.invI,
-                      sim.XR.reshape(-1), sim.nstart, sim.cstart, sim.cp, sim.F[0], sim.F[1], sim.F[2], sim.F[3],
-                      sim.wd, ACC, masked)
-        out.append((PS, ACC))
-    assert not np.array_equal(out[0][0], sim.PS)  # the discs moved
-    assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
-
-
-def test_the_disc_pass_reads_rows_masked_from_its_threshold_on():
-    # 20 copies side by side of one packing's lists (pair indices shifted by copy): the disc
-    # pass over all of them (more than MASKED_ROWS_FROM discs) and over each copy alone
-    # (fewer) must give the same discs to the bit
-    from dem.bench import dense_packing
-
-    sim = Simulation(dense_packing(800, rng=4), LAW, gravity=(0.0, -9.81))
-    sim.run(n_steps=5)
-    K._force_passes(0, sim.PS.shape[0], 0, sim.dt, sim.PS, sim.FA, sim.ws, sim.wd, sim.WI, sim.WH, sim.BP, sim.BV,
-                    sim.BI, sim.VW, sim.BF, sim.LAW, sim.FLG, sim.ACC, sim.nstart, sim.nj, sim.HT, sim.ni, sim.F)
+    assert np.abs(sim.F[:2]).max() > 0.0 and np.abs(sim.FA[sim.wd, :2]).max() > 0.0  # pair and wall forces
     n, P, c = sim.PS.shape[0], sim.nj.shape[0], 20
     assert c * n >= K.MASKED_ROWS_FROM > n
     PS = np.tile(sim.PS, (c, 1))
